@@ -1,0 +1,1 @@
+"""Offline replay engine, scenarios, baselines, metrics, reports and micro-benchmarks."""

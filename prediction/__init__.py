@@ -1,0 +1,5 @@
+"""Pedestrian tracking and Kalman prediction."""
+
+from prediction.types import PredictedCrowd
+
+__all__ = ["PredictedCrowd"]

@@ -1,0 +1,1 @@
+"""Zenoh planner service, message codecs, configuration and the command line."""

@@ -1,0 +1,87 @@
+"""The ``sinav`` command line: one sub-command per module in :mod:`service.commands`.
+
+Each command module defines ``NAME``, ``HELP``, ``configure(parser)`` and ``run(args) -> int``;
+heavy imports happen inside ``run`` so that ``sinav --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Sequence
+from importlib.metadata import PackageNotFoundError, version
+
+__all__ = ["COMMAND_MODULES", "build_parser", "main"]
+
+COMMAND_MODULES: tuple[str, ...] = (
+    "demo",
+    "edm",
+    "predict_eval",
+    "plan",
+    "serve",
+    "client",
+    "replay",
+)
+
+
+def _package_version() -> str:
+    try:
+        return version("sinav")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        return "0+unknown"
+
+
+def _available_commands() -> list:
+    modules = []
+    for name in COMMAND_MODULES:
+        try:
+            modules.append(importlib.import_module(f"service.commands.{name}"))
+        except ModuleNotFoundError as error:
+            if error.name != f"service.commands.{name}":
+                raise
+    return modules
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the top-level argument parser with every available sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="sinav",
+        description="Socially invisible navigation for robot teams in crowds.",
+    )
+    parser.add_argument("--version", action="version", version=f"sinav {_package_version()}")
+    parser.add_argument(
+        "--log-level",
+        default="WARNING",
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        help="logging level (default: WARNING)",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module in _available_commands():
+        sub = subparsers.add_parser(module.NAME, help=module.HELP, description=module.HELP)
+        module.configure(sub)
+        sub.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the process exit status.
+
+    Exit status 0 on success, 1 on a runtime failure reported by the command, 2 on usage errors.
+    """
+    parser = build_parser()
+    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    logging.basicConfig(level=args.log_level, format="%(levelname)s %(name)s: %(message)s")
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args))
+    except ValueError as error:  # bad input at the boundary: say what and where, no traceback
+        print(f"sinav {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
