@@ -1,0 +1,59 @@
+"""Entitativity mapping (Bera et al., IROS 2018): group parameters <-> perceived features <-> s.
+
+Pure numpy, no I/O. Parameters are ordered ``(neighbor_dist [m], radius [m], pref_speed [m/s],
+cohesion [-])`` everywhere (:data:`PARAMETER_NAMES`).
+"""
+
+from edm.errors import EdmError, OutOfStudyBoxError
+from edm.estimation import GroupEstimate, estimate_group_params, group_pedestrians
+from edm.model import (
+    DEFAULTS,
+    E_MAX,
+    E_MIN,
+    FEATURE_MATRIX,
+    FEATURE_NAMES,
+    INVISIBILITY_SCALE,
+    LOWER,
+    PARAMETER_NAMES,
+    UPPER,
+    WEIGHTED_MATRIX,
+    features,
+    invisibility,
+    invisibility_unchecked,
+    normalise,
+    params_for_features,
+    params_for_features_clipped,
+    unnormalise,
+)
+from edm.params import GroupParams
+from edm.region import DEFAULT_RESOLUTION, InvisibilityRegion, caps_for, shrink_into
+
+__all__ = [
+    "DEFAULTS",
+    "DEFAULT_RESOLUTION",
+    "E_MAX",
+    "E_MIN",
+    "FEATURE_MATRIX",
+    "FEATURE_NAMES",
+    "INVISIBILITY_SCALE",
+    "LOWER",
+    "PARAMETER_NAMES",
+    "UPPER",
+    "WEIGHTED_MATRIX",
+    "EdmError",
+    "GroupEstimate",
+    "GroupParams",
+    "InvisibilityRegion",
+    "OutOfStudyBoxError",
+    "caps_for",
+    "estimate_group_params",
+    "features",
+    "group_pedestrians",
+    "invisibility",
+    "invisibility_unchecked",
+    "normalise",
+    "params_for_features",
+    "params_for_features_clipped",
+    "shrink_into",
+    "unnormalise",
+]
