@@ -71,7 +71,8 @@ for _array in (LOWER, UPPER, DEFAULTS, NORMALISATION_CENTER, NORMALISATION_SCALE
 WEIGHTED_MATRIX.setflags(write=False)
 
 
-def _checked(name: str, value: object) -> np.ndarray:
+def as_param_array(name: str, value: object) -> np.ndarray:
+    """``value`` as a finite float64 array of shape (..., 4), or :class:`EdmError` naming it."""
     array = np.asarray(value, dtype=np.float64)
     if array.ndim == 0 or array.shape[-1] != 4:
         raise EdmError(f"{name} must have shape (..., 4); got {array.shape}")
@@ -82,12 +83,12 @@ def _checked(name: str, value: object) -> np.ndarray:
 
 def normalise(g: np.ndarray) -> np.ndarray:
     """Eq. 3: normalised parameters ``x = S (g - g_0)``, shape ``(..., 4)``."""
-    return (_checked("g", g) - NORMALISATION_CENTER) * NORMALISATION_SCALE
+    return (as_param_array("g", g) - NORMALISATION_CENTER) * NORMALISATION_SCALE
 
 
 def unnormalise(x: np.ndarray) -> np.ndarray:
     """Inverse of Eq. 3: raw parameters from normalised ones, shape ``(..., 4)``."""
-    return _checked("x", x) / NORMALISATION_SCALE + NORMALISATION_CENTER
+    return as_param_array("x", x) / NORMALISATION_SCALE + NORMALISATION_CENTER
 
 
 #: ``E = g @ _FEATURES_LINEAR - _FEATURES_OFFSET`` folds Eq. 3 and Eq. 5 into one product.
@@ -114,7 +115,7 @@ def features(g: np.ndarray) -> np.ndarray:
     ndarray, shape (..., 4)
         (Friendliness, Creepiness, Comfort, Unnerving), dimensionless.
     """
-    return _features_unchecked(_checked("g", g))
+    return _features_unchecked(as_param_array("g", g))
 
 
 E_MIN = _features_unchecked(LOWER)
@@ -157,7 +158,7 @@ def invisibility(g: np.ndarray) -> np.ndarray | float:
     -------
     ndarray of shape (...) or float
     """
-    s = invisibility_unchecked(_checked("g", g))
+    s = invisibility_unchecked(as_param_array("g", g))
     return float(s) if s.ndim == 0 else s
 
 
@@ -179,7 +180,7 @@ def params_for_features(e: np.ndarray, *, clip: bool = False) -> np.ndarray:
     """
     g, clipped = params_for_features_clipped(e)
     if not clip and np.any(clipped):
-        raw = unnormalise(np.linalg.solve(FEATURE_MATRIX, _checked("e", e)[..., None])[..., 0])
+        raw = unnormalise(np.linalg.solve(FEATURE_MATRIX, as_param_array("e", e)[..., None])[..., 0])
         bad = raw[np.any(clipped, axis=-1)][0]
         raise OutOfStudyBoxError(
             f"features map to parameters {np.round(bad, 4).tolist()} outside the study box "
@@ -198,7 +199,7 @@ def params_for_features_clipped(e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     clipped : ndarray of bool, shape (..., 4)
         True where an entry had to be clipped (beyond a 1e-9 relative tolerance).
     """
-    e = _checked("e", e)
+    e = as_param_array("e", e)
     x = np.linalg.solve(FEATURE_MATRIX, e.reshape(-1, 4).T).T.reshape(e.shape)
     raw = x / NORMALISATION_SCALE + NORMALISATION_CENTER
     tolerance = 1e-9 * (UPPER - LOWER)

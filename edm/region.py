@@ -21,7 +21,14 @@ import numpy as np
 from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from edm.errors import EdmError
-from edm.model import INVISIBILITY_SCALE, LOWER, UPPER, WEIGHTED_MATRIX, invisibility_unchecked
+from edm.model import (
+    INVISIBILITY_SCALE,
+    LOWER,
+    UPPER,
+    WEIGHTED_MATRIX,
+    as_param_array,
+    invisibility_unchecked,
+)
 from edm.params import GroupParams
 
 __all__ = ["DEFAULT_RESOLUTION", "InvisibilityRegion", "caps_for", "shrink_into"]
@@ -44,15 +51,6 @@ def _check_s_min(s_min: float) -> float:
 def _radius(s_min: float) -> float:
     """Ellipsoid radius ``r = (1 - s_min) D`` in feature units."""
     return (1.0 - s_min) * INVISIBILITY_SCALE
-
-
-def _checked_point(name: str, g: object) -> np.ndarray:
-    array = np.asarray(g, dtype=np.float64)
-    if array.ndim == 0 or array.shape[-1] != 4:
-        raise EdmError(f"{name} must have shape (..., 4); got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise EdmError(f"{name} must be finite; got NaN or inf")
-    return array
 
 
 def _simplex_rays(resolution: int) -> np.ndarray:
@@ -132,14 +130,14 @@ class InvisibilityRegion:
 
     def satisfies_polytope(self, g: np.ndarray, *, tolerance: float = 0.0) -> np.ndarray | bool:
         """Whether ``g`` (shape (..., 4)) satisfies ``A g <= b`` and the box, to ``tolerance``."""
-        g = _checked_point("g", g)
+        g = as_param_array("g", g)
         inside = np.all(g @ self.A.T <= self.b + tolerance, axis=-1)
         inside &= np.all((g >= self.lower - tolerance) & (g <= self.upper + tolerance), axis=-1)
         return bool(inside) if inside.ndim == 0 else inside
 
     def contains(self, g: np.ndarray) -> np.ndarray | bool:
         """Whether ``g`` (shape (..., 4)) lies in the exact region (box and ``s(g) >= s_min``)."""
-        g = _checked_point("g", g)
+        g = as_param_array("g", g)
         inside = np.all((g >= self.lower) & (g <= self.upper), axis=-1)
         inside &= invisibility_unchecked(g) >= self.s_min
         return bool(inside) if inside.ndim == 0 else inside
@@ -151,7 +149,7 @@ class InvisibilityRegion:
         active and projecting onto the ellipsoid within that face; the closest feasible
         candidate is the projection. The result always satisfies :meth:`contains`.
         """
-        point = _checked_point("g", g)
+        point = as_param_array("g", g)
         if point.shape != (4,):
             raise EdmError(f"project expects g of shape (4,); got {point.shape}")
         if self.contains(point):
@@ -289,7 +287,7 @@ def shrink_into(g: np.ndarray, s_min: float) -> np.ndarray:
     is at most the clipped input: a repaired cap stays a valid upper bound on what it caps.
     """
     s_min = _check_s_min(s_min)
-    g = np.clip(_checked_point("g", g), LOWER, UPPER)
+    g = np.clip(as_param_array("g", g), LOWER, UPPER)
     radius = _radius(s_min)
     offset = g - LOWER
     norm = np.linalg.norm(offset @ WEIGHTED_MATRIX.T, axis=-1, keepdims=True)
@@ -298,8 +296,9 @@ def shrink_into(g: np.ndarray, s_min: float) -> np.ndarray:
     # the corner LOWER (s = 1) is the exact last resort.
     for inside in (_INSIDE, 1.0 - 1e-10, 1.0 - 1e-8):
         target = radius * inside
-        scale = np.where(norm > target, target / np.where(norm > 0, norm, 1.0), 1.0)
-        shrunk = LOWER + offset * scale
+        outside = norm > target
+        scale = np.where(outside, target / np.where(norm > 0, norm, 1.0), 1.0)
+        shrunk = np.where(outside, LOWER + offset * scale, g)
         bad = invisibility_unchecked(shrunk) < s_min
         if not np.any(bad):
             return shrunk
