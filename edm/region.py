@@ -82,6 +82,14 @@ def _unit_polytope(resolution: int) -> tuple[np.ndarray, np.ndarray]:
     return a_unit, b_unit
 
 
+@functools.lru_cache(maxsize=8)
+def _unit_centroid(resolution: int) -> np.ndarray:
+    """A point strictly inside the unit polytope: the mean of its boundary points, halved."""
+    rays = _simplex_rays(resolution)
+    boundary = rays / np.linalg.norm(rays @ WEIGHTED_MATRIX.T, axis=1, keepdims=True)
+    return boundary.mean(axis=0)
+
+
 class InvisibilityRegion:
     """Linear inequalities inscribed in ``{g in box : s(g) >= s_min}``, for a QP.
 
@@ -169,17 +177,21 @@ class InvisibilityRegion:
 
     def vertices(self) -> np.ndarray:
         """Vertices of the polytope ``{A g <= b} ∩ box``, shape (V, 4) (for checks and plots)."""
-        if self.s_min >= 1.0:
+        radius = _radius(self.s_min)
+        if radius == 0.0:
             return LOWER[None, :].copy()
+        # Intersect in unit coordinates d = (g - LOWER) / r, where the polytope has a fixed
+        # size and a well-conditioned interior point, whatever s_min.
+        box = np.minimum((self.upper - self.lower) / radius, 1e6)
         halfspaces = np.vstack(
             [
-                np.hstack([self.A, -self.b[:, None]]),
-                np.hstack([np.eye(4), -self.upper[:, None]]),
-                np.hstack([-np.eye(4), self.lower[:, None]]),
+                np.hstack([self.A, -self._unit_b[:, None]]),
+                np.hstack([np.eye(4), -box[:, None]]),
+                np.hstack([-np.eye(4), np.zeros((4, 1))]),
             ]
         )
-        interior = LOWER + 1e-3 * _radius(self.s_min) * np.full(4, 0.05)
-        return HalfspaceIntersection(halfspaces, interior).intersections
+        interior = np.minimum(0.5 * _unit_centroid(self.resolution), 0.5 * box)
+        return LOWER + radius * HalfspaceIntersection(halfspaces, interior).intersections
 
     @property
     def tightness(self) -> float:
