@@ -1,5 +1,74 @@
-"""Pedestrian tracking and Kalman prediction."""
+"""Pedestrian tracking and Kalman prediction.
 
+* :class:`TrackBank` (the only state): constant-velocity Kalman tracks fed by
+  :class:`TrackFrame` (ids known) or :class:`DetectionFrame` (gated association); its
+  :meth:`TrackBank.predict` gives the :class:`PredictedCrowd` the planner consumes.
+* :mod:`prediction.kalman`: the pure, batched filter equations.
+* :func:`fit_noise`: maximum-likelihood noise parameters from trajectories.
+* :mod:`prediction.datasets`: ETH/UCY obsmat and sgan loaders, homographies.
+* :mod:`prediction.evaluation`: ADE/FDE/coverage of the predictor versus constant velocity.
+"""
+
+from prediction.bank import TrackBank, TrackState, UpdateOutcome
+from prediction.config import PredictionConfig
+from prediction.datasets import (
+    Homography,
+    Recording,
+    Trajectory,
+    detect_format,
+    load_homography,
+    load_obsmat,
+    load_recording,
+    load_sgan,
+)
+from prediction.errors import (
+    DatasetError,
+    FrameError,
+    FrameRejectedError,
+    PredictionError,
+    RejectReason,
+)
+from prediction.evaluation import (
+    BaselineMetrics,
+    EvaluationResult,
+    KalmanMetrics,
+    evaluate,
+    evaluate_cross_fitted,
+)
+from prediction.frames import DetectionFrame, TrackFrame, frame_from_message
+from prediction.kalman import MOTION_MODELS, MotionModel
+from prediction.noise import NoiseFit, fit_noise
 from prediction.types import PredictedCrowd
 
-__all__ = ["PredictedCrowd"]
+__all__ = [
+    "MOTION_MODELS",
+    "BaselineMetrics",
+    "DatasetError",
+    "DetectionFrame",
+    "EvaluationResult",
+    "FrameError",
+    "FrameRejectedError",
+    "Homography",
+    "KalmanMetrics",
+    "MotionModel",
+    "NoiseFit",
+    "PredictedCrowd",
+    "PredictionConfig",
+    "PredictionError",
+    "Recording",
+    "RejectReason",
+    "TrackBank",
+    "TrackFrame",
+    "TrackState",
+    "Trajectory",
+    "UpdateOutcome",
+    "detect_format",
+    "evaluate",
+    "evaluate_cross_fitted",
+    "fit_noise",
+    "frame_from_message",
+    "load_homography",
+    "load_obsmat",
+    "load_recording",
+    "load_sgan",
+]

@@ -12,7 +12,7 @@ __all__ = ["PredictedCrowd"]
 def _as_float_array(name: str, value: object, shape: tuple[int | None, ...]) -> np.ndarray:
     array = np.ascontiguousarray(value, dtype=np.float64)
     if array.ndim != len(shape) or any(
-        want is not None and got != want for got, want in zip(array.shape, shape)
+        want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
     ):
         shown = tuple("*" if s is None else s for s in shape)
         raise ValueError(f"PredictedCrowd.{name} must have shape {shown}; got {array.shape}")
@@ -65,7 +65,9 @@ class PredictedCrowd:
         object.__setattr__(self, "stamp", float(self.stamp))
         object.__setattr__(self, "dt", float(self.dt))
         object.__setattr__(self, "ids", ids)
-        object.__setattr__(self, "positions", _as_float_array("positions", self.positions, (count, 2)))
+        object.__setattr__(
+            self, "positions", _as_float_array("positions", self.positions, (count, 2))
+        )
         object.__setattr__(
             self, "velocities", _as_float_array("velocities", self.velocities, (count, 2))
         )

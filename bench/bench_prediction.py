@@ -1,0 +1,199 @@
+"""Micro-benchmark of the track bank: per-frame update + 20-step prediction.
+
+Compares the batched numpy path (:class:`prediction.TrackBank`) with one filterpy
+``KalmanFilter`` object per pedestrian (:class:`prediction.reference.ReferenceBank`) on the same
+synthetic frames, for several crowd sizes, and optionally the id-less association path
+(:class:`prediction.DetectionFrame`, gated Hungarian assignment).
+
+Run ``python -m bench.bench_prediction --json bench_prediction.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from importlib.metadata import version
+from pathlib import Path
+
+import numpy as np
+
+from prediction import DetectionFrame, PredictionConfig, TrackBank, TrackFrame
+from prediction.reference import ReferenceBank
+
+HORIZON = 20
+DT = 0.4
+
+
+def synthetic_frames(count: int, frames: int, *, seed: int) -> list[TrackFrame]:
+    """``frames`` frames of ``count`` walkers in a 60 m square, 0.4 s apart with jitter."""
+    rng = np.random.default_rng(seed)
+    positions = rng.uniform(-30, 30, (count, 2))
+    velocities = rng.normal(0, 1.0, (count, 2))
+    ids = np.arange(count, dtype=np.int64)
+    result = []
+    stamp = 0.0
+    for _ in range(frames):
+        stamp += DT + float(rng.uniform(-0.02, 0.02))
+        velocities = velocities + rng.normal(0, 0.05, velocities.shape)
+        positions = positions + velocities * DT
+        measured = positions + rng.normal(0, 0.03, positions.shape)
+        result.append(TrackFrame(stamp=stamp, ids=ids, positions=measured))
+    return result
+
+
+def _time_frames(
+    step: Callable[[object], None], frames: Sequence[object], warmup: int
+) -> np.ndarray:
+    for frame in frames[:warmup]:
+        step(frame)
+    times = []
+    for frame in frames[warmup:]:
+        start = time.perf_counter()
+        step(frame)
+        times.append(time.perf_counter() - start)
+    return np.array(times)
+
+
+def _summary(times: np.ndarray, count: int) -> dict[str, float]:
+    return {
+        "frames": int(times.shape[0]),
+        "median_ms": float(np.median(times) * 1e3),
+        "p99_ms": float(np.percentile(times, 99) * 1e3),
+        "mean_ms": float(times.mean() * 1e3),
+        "median_us_per_ped": float(np.median(times) * 1e6 / count),
+    }
+
+
+def run_case(
+    count: int, *, frames: int, reference_frames: int, association: bool, seed: int
+) -> dict:
+    """Time one crowd size on every path; return the summaries."""
+    config = PredictionConfig()
+    warmup = 5
+    data = synthetic_frames(count, warmup + frames, seed=seed)
+    case: dict[str, object] = {"pedestrians": count}
+
+    bank = TrackBank(config)
+
+    def batched(frame: object) -> None:
+        bank.update(frame)  # type: ignore[arg-type]
+        bank.predict(HORIZON, DT)
+
+    case["batched"] = _summary(_time_frames(batched, data, warmup), count)
+    update_only = TrackBank(config)
+    case["batched_update_only"] = _summary(
+        _time_frames(update_only.update, data, warmup),
+        count,  # type: ignore[arg-type]
+    )
+
+    reference = ReferenceBank(config)
+
+    def filterpy_objects(frame: object) -> None:
+        reference.update(frame)  # type: ignore[arg-type]
+        reference.predict(HORIZON, DT)
+
+    case["filterpy"] = _summary(
+        _time_frames(filterpy_objects, data[: warmup + reference_frames], warmup), count
+    )
+    case["speedup_median"] = case["filterpy"]["median_ms"] / case["batched"]["median_ms"]
+    if association:
+        detections = [DetectionFrame(stamp=f.stamp, positions=f.positions) for f in data]
+        detection_bank = TrackBank(config)
+
+        def associated(frame: object) -> None:
+            detection_bank.update(frame)  # type: ignore[arg-type]
+            detection_bank.predict(HORIZON, DT)
+
+        case["batched_association"] = _summary(_time_frames(associated, detections, warmup), count)
+        case["association_tracks_end"] = len(detection_bank)
+    return case
+
+
+def environment() -> dict[str, object]:
+    """Versions and machine, recorded with the figures."""
+    return {
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": platform.processor(),
+        "cpu_count": os.cpu_count(),
+        "numpy": np.__version__,
+        "scipy": version("scipy"),
+        "filterpy": version("filterpy"),
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark, print a table, optionally write JSON."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[50, 200, 1000], help="crowd sizes")
+    parser.add_argument("--frames", type=int, default=200, help="timed frames, batched path")
+    parser.add_argument(
+        "--reference-frames", type=int, default=30, help="timed frames, filterpy path"
+    )
+    parser.add_argument(
+        "--no-association", action="store_true", help="skip the DetectionFrame path"
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--json", "--out", dest="json", type=Path, default=None, help="write JSON here"
+    )
+    args = parser.parse_args(argv)
+    cases = [
+        run_case(
+            count,
+            frames=args.frames,
+            reference_frames=args.reference_frames,
+            association=not args.no_association,
+            seed=args.seed,
+        )
+        for count in args.sizes
+    ]
+    print(f"per frame: update + {HORIZON}-step prediction (ms; median / p99)")
+    print(
+        "  (update only, batched: "
+        + ", ".join(
+            f"{c['pedestrians']}: {c['batched_update_only']['median_us_per_ped']:.2f} us/ped"
+            for c in cases
+        )
+        + ")"
+    )
+    header = f"{'peds':>6} {'batched':>17} {'filterpy objects':>19} {'speed-up':>9}"
+    if not args.no_association:
+        header += f" {'batched+assoc':>17}"
+    print(header)
+    for case in cases:
+        b, f = case["batched"], case["filterpy"]
+        line = (
+            f"{case['pedestrians']:>6} {b['median_ms']:8.3f} /{b['p99_ms']:7.3f} "
+            f"{f['median_ms']:10.2f} /{f['p99_ms']:7.2f} {case['speedup_median']:8.1f}x"
+        )
+        if "batched_association" in case:
+            a = case["batched_association"]
+            line += f" {a['median_ms']:8.3f} /{a['p99_ms']:7.3f}"
+        print(line)
+    report = {
+        "benchmark": "prediction.TrackBank update + predict",
+        "horizon": HORIZON,
+        "dt": DT,
+        "config": {
+            "motion_model": PredictionConfig().motion_model,
+            "accel_psd": PredictionConfig().accel_psd,
+            "measurement_std": PredictionConfig().measurement_std,
+        },
+        "environment": environment(),
+        "cases": cases,
+    }
+    if args.json is not None:
+        args.json.write_text(json.dumps(report, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

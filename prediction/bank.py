@@ -1,0 +1,479 @@
+"""The track bank: the only stateful object of :mod:`prediction`."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from prediction.config import PredictionConfig
+from prediction.errors import FrameError, FrameRejectedError, PredictionError, RejectReason
+from prediction.frames import DetectionFrame, TrackFrame, frame_from_message
+from prediction.kalman import (
+    cv_forecast,
+    cv_process_noise,
+    cv_transition,
+    initial_state,
+    predict,
+    update,
+)
+from prediction.types import PredictedCrowd
+
+__all__ = ["TrackBank", "TrackState", "UpdateOutcome"]
+
+_EMPTY_IDS = np.zeros(0, dtype=np.int64)
+_EMPTY_IDS.setflags(write=False)
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=np.int64)
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class UpdateOutcome:
+    """What one accepted frame did to the bank.
+
+    Attributes
+    ----------
+    stamp : float
+        The frame's stamp [s], now the bank's stamp.
+    updated : ndarray, shape (U,), int64
+        Ids of existing tracks corrected by a measurement.
+    born : ndarray, shape (B,), int64
+        Ids of tracks created from this frame.
+    coasting : ndarray, shape (C,), int64
+        Ids of tracks without a measurement in this frame (predicted only).
+    deleted : ndarray, shape (E,), int64
+        Ids of tracks removed because they were not updated for longer than the timeout.
+    assignment : ndarray, shape (D,), int64, or None
+        For a :class:`DetectionFrame`, the track id that took each detection (a born track's
+        id for an unassigned detection); None for a :class:`TrackFrame`.
+    """
+
+    stamp: float
+    updated: np.ndarray
+    born: np.ndarray
+    coasting: np.ndarray
+    deleted: np.ndarray
+    assignment: np.ndarray | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TrackState:
+    """A snapshot of one track.
+
+    Attributes
+    ----------
+    id : int
+        Track id.
+    state : ndarray, shape (4,)
+        Estimate (x [m], y [m], vx [m/s], vy [m/s]) at the bank's stamp.
+    covariance : ndarray, shape (4, 4)
+        Its covariance.
+    hits : int
+        Number of measurements absorbed (birth counts as one).
+    misses : int
+        Consecutive frames without a measurement (0 if updated in the latest frame).
+    born : float
+        Stamp of the first measurement [s].
+    last_update : float
+        Stamp of the latest measurement [s].
+    """
+
+    id: int
+    state: np.ndarray
+    covariance: np.ndarray
+    hits: int
+    misses: int
+    born: float
+    last_update: float
+
+
+class TrackBank:
+    """Per-pedestrian constant-velocity Kalman tracks, updated frame by frame.
+
+    Feed it :class:`TrackFrame` (known ids), :class:`DetectionFrame` (no ids: gated
+    Mahalanobis association solved with :func:`scipy.optimize.linear_sum_assignment`), or a
+    message mapping (see :func:`prediction.frame_from_message`). Each accepted frame, with
+    ``dt`` taken from the stamps:
+
+    1. deletes tracks not updated for more than ``config.track_timeout`` [s];
+    2. predicts every remaining track to the frame's stamp;
+    3. matches measurements to tracks (by id, or by association) and corrects the matched
+       tracks (Joseph-form update); unmatched tracks coast, so their covariance grows;
+    4. creates tracks for unmatched measurements.
+
+    A frame that is malformed, non-finite, older than or as old as the latest accepted frame
+    is rejected: the whole frame is checked before anything changes, the reason is counted in
+    :attr:`rejected`, and :class:`prediction.FrameRejectedError` is raised. The bank's state
+    is then exactly as before the call.
+
+    Tracks born from detections get fresh ids above every id the bank has seen; feed one
+    bank one kind of frame (ids from an upstream tracker, or raw detections), since an
+    upstream id may otherwise coincide with a generated one.
+
+    Parameters
+    ----------
+    config : PredictionConfig
+        Noise model and track management; default :class:`PredictionConfig()`.
+    """
+
+    def __init__(self, config: PredictionConfig | None = None) -> None:
+        self._config = PredictionConfig() if config is None else config
+        if not isinstance(self._config, PredictionConfig):
+            raise PredictionError(
+                f"TrackBank config must be a PredictionConfig; got {type(config).__name__}"
+            )
+        self._R = self._config.measurement_covariance
+        self._stamp: float | None = None
+        self._ids = np.zeros(0, dtype=np.int64)
+        self._x = np.zeros((0, 4))
+        self._P = np.zeros((0, 4, 4))
+        self._hits = np.zeros(0, dtype=np.int64)
+        self._misses = np.zeros(0, dtype=np.int64)
+        self._born = np.zeros(0)
+        self._last_update = np.zeros(0)
+        self._next_id = 0
+        self._rejected = dict.fromkeys(RejectReason, 0)
+        self._last_rejection: str | None = None
+
+    def _noise(self, dt: float) -> np.ndarray:
+        return cv_process_noise(dt, self._config.accel_psd, model=self._config.motion_model)
+
+    # ------------------------------------------------------------------ inspection
+    @property
+    def config(self) -> PredictionConfig:
+        """The configuration the bank was built with."""
+        return self._config
+
+    @property
+    def stamp(self) -> float | None:
+        """Stamp of the latest accepted frame [s], None before the first frame."""
+        return self._stamp
+
+    @property
+    def ids(self) -> np.ndarray:
+        """Ids of all live tracks (confirmed or not), ascending, shape (T,) int64 (a copy)."""
+        return self._ids.copy()
+
+    @property
+    def states(self) -> np.ndarray:
+        """Estimates at :attr:`stamp`, shape (T, 4), ordered as :attr:`ids` (a copy)."""
+        return self._x.copy()
+
+    @property
+    def covariances(self) -> np.ndarray:
+        """Covariances at :attr:`stamp`, shape (T, 4, 4), ordered as :attr:`ids` (a copy)."""
+        return self._P.copy()
+
+    @property
+    def rejected(self) -> dict[RejectReason, int]:
+        """Number of rejected frames per reason (a copy; every reason present)."""
+        return dict(self._rejected)
+
+    @property
+    def rejected_total(self) -> int:
+        """Total number of rejected frames."""
+        return sum(self._rejected.values())
+
+    @property
+    def last_rejection(self) -> str | None:
+        """Message of the most recent rejection, None if nothing was rejected."""
+        return self._last_rejection
+
+    def __len__(self) -> int:
+        """Return the number of live tracks."""
+        return int(self._ids.shape[0])
+
+    def track(self, track_id: int) -> TrackState:
+        """Return a snapshot of track ``track_id``.
+
+        Raises
+        ------
+        KeyError
+            If no live track has that id.
+        """
+        index = int(np.searchsorted(self._ids, track_id))
+        if index >= self._ids.shape[0] or self._ids[index] != track_id:
+            raise KeyError(f"no live track with id {track_id}; live ids {self._ids.tolist()[:10]}")
+        return TrackState(
+            id=int(self._ids[index]),
+            state=self._x[index].copy(),
+            covariance=self._P[index].copy(),
+            hits=int(self._hits[index]),
+            misses=int(self._misses[index]),
+            born=float(self._born[index]),
+            last_update=float(self._last_update[index]),
+        )
+
+    # ------------------------------------------------------------------ update
+    def _reject(self, error: FrameError) -> FrameRejectedError:
+        self._rejected[error.reason] += 1
+        message = f"frame rejected ({error.reason.value}, field {error.field!r}): {error}"
+        self._last_rejection = message
+        return FrameRejectedError(message, reason=error.reason, field=error.field)
+
+    def _validate(self, frame: object) -> TrackFrame | DetectionFrame:
+        if isinstance(frame, Mapping):
+            frame = frame_from_message(frame)
+        if not isinstance(frame, (TrackFrame, DetectionFrame)):
+            raise FrameError(
+                "TrackBank.update expects a TrackFrame, DetectionFrame or message mapping; "
+                f"got {type(frame).__name__}",
+                reason=RejectReason.MALFORMED,
+                field="frame",
+            )
+        if self._stamp is not None:
+            if frame.stamp < self._stamp:
+                raise FrameError(
+                    f"stamp {frame.stamp!r} is older than the latest accepted stamp "
+                    f"{self._stamp!r}",
+                    reason=RejectReason.OUT_OF_ORDER,
+                    field="stamp",
+                )
+            if frame.stamp == self._stamp:
+                raise FrameError(
+                    f"stamp {frame.stamp!r} repeats the latest accepted stamp",
+                    reason=RejectReason.DUPLICATE_STAMP,
+                    field="stamp",
+                )
+        return frame
+
+    def update(self, frame: TrackFrame | DetectionFrame | Mapping[str, Any]) -> UpdateOutcome:
+        """Absorb one frame; see the class docstring for the steps.
+
+        Parameters
+        ----------
+        frame : TrackFrame, DetectionFrame or mapping
+            A mapping is parsed with :func:`prediction.frame_from_message`.
+
+        Returns
+        -------
+        UpdateOutcome
+
+        Raises
+        ------
+        prediction.FrameRejectedError
+            If the frame is invalid or not newer than the latest accepted one; counted in
+            :attr:`rejected`, the state is unchanged.
+        """
+        try:
+            valid = self._validate(frame)
+        except FrameError as error:
+            raise self._reject(error) from error
+        return self._apply(valid)
+
+    def _apply(self, frame: TrackFrame | DetectionFrame) -> UpdateOutcome:
+        config = self._config
+        stamp = frame.stamp
+        # 1. delete stale tracks (compute on new arrays; commit at the end)
+        alive = (stamp - self._last_update) <= config.track_timeout
+        deleted = self._ids[~alive]
+        ids = self._ids[alive]
+        x = self._x[alive]
+        P = self._P[alive]
+        hits = self._hits[alive]
+        misses = self._misses[alive]
+        born = self._born[alive]
+        last_update = self._last_update[alive]
+        # 2. predict to the frame's stamp
+        if self._stamp is not None and ids.shape[0]:
+            dt = stamp - self._stamp
+            x, P = predict(x, P, cv_transition(dt), self._noise(dt))
+        # 3. match
+        assignment: np.ndarray | None = None
+        if isinstance(frame, TrackFrame):
+            index = np.searchsorted(ids, frame.ids)
+            clipped = np.minimum(index, max(ids.shape[0] - 1, 0))
+            known = (
+                (index < ids.shape[0]) & (ids[clipped] == frame.ids)
+                if ids.shape[0]
+                else (np.zeros(frame.count, dtype=bool))
+            )
+            track_rows = index[known]
+            measured = frame.positions[known]
+            new_positions = frame.positions[~known]
+            new_velocities = None if frame.velocities is None else frame.velocities[~known]
+            new_ids = frame.ids[~known]
+            velocity_std = (
+                config.initial_velocity_std
+                if frame.velocities is None
+                else config.given_velocity_std
+            )
+        else:
+            track_rows, detection_rows = self._associate(x, P, frame.positions)
+            measured = frame.positions[detection_rows]
+            unassigned = np.ones(frame.count, dtype=bool)
+            unassigned[detection_rows] = False
+            new_positions = frame.positions[unassigned]
+            new_velocities = None
+            new_ids = np.arange(
+                self._next_id, self._next_id + new_positions.shape[0], dtype=np.int64
+            )
+            velocity_std = config.initial_velocity_std
+            assignment = np.empty(frame.count, dtype=np.int64)
+            assignment[detection_rows] = ids[track_rows]
+            assignment[unassigned] = new_ids
+        if track_rows.shape[0]:
+            x_post, P_post = update(x[track_rows], P[track_rows], measured, self._R)
+            x[track_rows] = x_post
+            P[track_rows] = P_post
+        matched = np.zeros(ids.shape[0], dtype=bool)
+        matched[track_rows] = True
+        updated_ids = np.sort(ids[track_rows])
+        coasting_ids = ids[~matched]
+        hits = hits + matched
+        misses = np.where(matched, 0, misses + 1)
+        last_update = np.where(matched, stamp, last_update)
+        # 4. births
+        if new_positions.shape[0]:
+            x_new, P_new = initial_state(
+                new_positions,
+                new_velocities,
+                position_std=config.measurement_std,
+                velocity_std=velocity_std,
+            )
+            count = new_positions.shape[0]
+            ids = np.concatenate([ids, new_ids])
+            x = np.concatenate([x, x_new])
+            P = np.concatenate([P, P_new])
+            hits = np.concatenate([hits, np.ones(count, dtype=np.int64)])
+            misses = np.concatenate([misses, np.zeros(count, dtype=np.int64)])
+            born = np.concatenate([born, np.full(count, stamp)])
+            last_update = np.concatenate([last_update, np.full(count, stamp)])
+            if np.any(ids[1:] < ids[:-1]):  # keep ids ascending (searchsorted matching)
+                order = np.argsort(ids, kind="stable")
+                ids, x, P = ids[order], x[order], P[order]
+                hits, misses = hits[order], misses[order]
+                born, last_update = born[order], last_update[order]
+        # commit
+        self._stamp = stamp
+        self._ids, self._x, self._P = ids, x, P
+        self._hits, self._misses = hits, misses
+        self._born, self._last_update = born, last_update
+        if new_ids.shape[0]:
+            self._next_id = max(self._next_id, int(new_ids.max()) + 1)
+        return UpdateOutcome(
+            stamp=stamp,
+            updated=_frozen(updated_ids),
+            born=_frozen(new_ids),
+            coasting=_frozen(coasting_ids),
+            deleted=_frozen(deleted),
+            assignment=None if assignment is None else _frozen(assignment),
+        )
+
+    def _associate(
+        self, x: np.ndarray, P: np.ndarray, detections: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return matched (track rows, detection rows), gated by squared Mahalanobis distance.
+
+        The assignment minimises the summed negative log-likelihood ``d^2 + ln det S`` of the
+        pairs (pure ``d^2`` would favour coasting tracks, whose ``S`` is large); pairs outside
+        the gate are never matched.
+        """
+        tracks = x.shape[0]
+        count = detections.shape[0]
+        if tracks == 0 or count == 0:
+            empty = np.zeros(0, dtype=np.intp)
+            return empty, empty
+        S = P[:, :2, :2] + self._R  # innovation covariance of each track
+        det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+        a = (S[:, 1, 1] / det)[:, None]
+        b = (-S[:, 0, 1] / det)[:, None]
+        c = (S[:, 0, 0] / det)[:, None]
+        dx = detections[None, :, 0] - x[:, None, 0]
+        dy = detections[None, :, 1] - x[:, None, 1]
+        distance = a * dx * dx + 2.0 * b * dx * dy + c * dy * dy  # (T, D) squared Mahalanobis
+        cost = distance + np.log(det)[:, None]
+        gate = distance <= self._config.gate_threshold
+        if not gate.any():
+            empty = np.zeros(0, dtype=np.intp)
+            return empty, empty
+        # a forbidden pair costs more than any set of allowed pairs can save
+        allowed = cost[gate]
+        spread = float(allowed.max() - allowed.min()) + 1.0
+        forbidden = float(allowed.max()) + spread * (min(tracks, count) + 1)
+        cost = np.where(gate, cost, forbidden)
+        rows, cols = linear_sum_assignment(cost)
+        keep = gate[rows, cols]
+        return rows[keep], cols[keep]
+
+    # ------------------------------------------------------------------ prediction
+    def predict(
+        self,
+        horizon: int,
+        dt: float,
+        *,
+        stamp: float | None = None,
+        include_tentative: bool = False,
+    ) -> PredictedCrowd:
+        """Predict every confirmed track over ``horizon`` steps of ``dt``.
+
+        Parameters
+        ----------
+        horizon : int
+            Number of steps N, >= 1.
+        dt : float
+            Step [s], > 0.
+        stamp : float, optional
+            Time the prediction starts from [s], >= :attr:`stamp` (default: :attr:`stamp`).
+            Tracks are first propagated to it; ``means[p, k]`` is at ``stamp + (k + 1) dt``.
+        include_tentative : bool
+            Also report tracks with fewer than ``config.confirm_hits`` updates.
+            Tracks whose latest update is older than ``config.track_timeout`` at ``stamp``
+            are never reported (the next frame deletes them).
+
+        Returns
+        -------
+        PredictedCrowd
+            ``covariances`` are the position blocks of the state covariance [m^2] (the
+            uncertainty of where the pedestrian is, without measurement noise).
+        """
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise PredictionError(
+                f"TrackBank.predict: horizon must be an int >= 1; got {horizon!r}"
+            )
+        if not (np.isfinite(dt) and dt > 0):
+            raise PredictionError(f"TrackBank.predict: dt must be finite and > 0; got {dt!r}")
+        base = self._stamp
+        if stamp is None:
+            start = 0.0 if base is None else base
+        else:
+            if not np.isfinite(stamp) or (base is not None and stamp < base):
+                raise PredictionError(
+                    f"TrackBank.predict: stamp must be finite and >= the bank stamp {base}; "
+                    f"got {stamp!r}"
+                )
+            start = float(stamp)
+        if base is None:
+            return PredictedCrowd.empty(horizon=int(horizon), dt=float(dt), stamp=start)
+        rows = (start - self._last_update) <= self._config.track_timeout
+        if not include_tentative:
+            rows &= self._hits >= self._config.confirm_hits
+        x = self._x[rows]
+        P = self._P[rows]
+        lead = start - base
+        if lead > 0.0 and x.shape[0]:
+            x, P = predict(x, P, cv_transition(lead), self._noise(lead))
+        means, covariances = cv_forecast(
+            x,
+            P,
+            horizon=int(horizon),
+            dt=float(dt),
+            q=self._config.accel_psd,
+            model=self._config.motion_model,
+        )
+        return PredictedCrowd(
+            stamp=start,
+            dt=float(dt),
+            ids=self._ids[rows],
+            positions=x[:, :2],
+            velocities=x[:, 2:],
+            means=means,
+            covariances=covariances,
+        )
