@@ -18,7 +18,7 @@ import edm
 
 
 def measure(count: int, repeats: int, seed: int = 0) -> dict:
-    """Time ``features`` + ``invisibility`` on ``count`` random in-box vectors, ``repeats`` times."""
+    """Time ``features`` + ``invisibility`` on ``count`` random in-box vectors."""
     g = np.random.default_rng(seed).uniform(edm.LOWER, edm.UPPER, size=(count, 4))
     timings = {"features_and_s": [], "s_only": []}
     for _ in range(repeats):

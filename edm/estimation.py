@@ -77,8 +77,9 @@ def _min_clearance(
 ) -> float | None:
     """Smallest distance [m] from a member to a non-member within ``neighbor_dist``, if any."""
     if len(others) != positions.shape[0]:
-        raise EdmError(f"others must hold one array per time step ({positions.shape[0]}); "
-                       f"got {len(others)}")
+        raise EdmError(
+            f"others must hold one array per time step ({positions.shape[0]}); got {len(others)}"
+        )
     smallest = None
     for t, crowd in enumerate(others):
         crowd = np.asarray(crowd, dtype=np.float64).reshape(-1, 2)
@@ -162,7 +163,10 @@ def estimate_group_params(
     positions = _check_trajectories("positions", positions)
     if not (np.isfinite(dt) and dt > 0):
         raise EdmError(f"dt must be > 0; got {dt}")
-    for name, value, low in (("neighbor_dist", neighbor_dist, 0.0), ("spread_scale", spread_scale, 0.0)):
+    for name, value, low in (
+        ("neighbor_dist", neighbor_dist, 0.0),
+        ("spread_scale", spread_scale, 0.0),
+    ):
         if not (np.isfinite(value) and value > low):
             raise EdmError(f"{name} must be > 0; got {value}")
     if not (np.isfinite(clearance_offset) and clearance_offset >= 0):
@@ -222,14 +226,19 @@ def group_pedestrians(
         raise EdmError(f"velocities must have shape {positions.shape}; got {velocities.shape}")
     if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(velocities))):
         raise EdmError("positions and velocities must be finite; got NaN or inf")
-    for name, value in (("max_distance", max_distance), ("max_velocity_difference", max_velocity_difference)):
+    for name, value in (
+        ("max_distance", max_distance),
+        ("max_velocity_difference", max_velocity_difference),
+    ):
         if not (np.isfinite(value) and value >= 0):
             raise EdmError(f"{name} must be >= 0; got {value}")
     count = positions.shape[0]
     if count == 0:
         return np.zeros(0, dtype=np.int64)
     close = np.linalg.norm(positions[:, None] - positions[None, :], axis=2) <= max_distance
-    similar = np.linalg.norm(velocities[:, None] - velocities[None, :], axis=2) <= max_velocity_difference
+    similar = (
+        np.linalg.norm(velocities[:, None] - velocities[None, :], axis=2) <= max_velocity_difference
+    )
     rows, cols = np.nonzero(close & similar)
     graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(count, count))
     _, components = connected_components(graph, directed=False)

@@ -180,7 +180,9 @@ def params_for_features(e: np.ndarray, *, clip: bool = False) -> np.ndarray:
     """
     g, clipped = params_for_features_clipped(e)
     if not clip and np.any(clipped):
-        raw = unnormalise(np.linalg.solve(FEATURE_MATRIX, as_param_array("e", e)[..., None])[..., 0])
+        raw = unnormalise(
+            np.linalg.solve(FEATURE_MATRIX, as_param_array("e", e)[..., None])[..., 0]
+        )
         bad = raw[np.any(clipped, axis=-1)][0]
         raise OutOfStudyBoxError(
             f"features map to parameters {np.round(bad, 4).tolist()} outside the study box "

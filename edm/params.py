@@ -44,8 +44,7 @@ class GroupParams:
                 raise EdmError(f"GroupParams.{name} must be finite; got {value}")
             if not LOWER[index] <= value <= UPPER[index]:
                 raise OutOfStudyBoxError(
-                    f"GroupParams.{name} must lie in [{LOWER[index]}, {UPPER[index]}]; "
-                    f"got {value}"
+                    f"GroupParams.{name} must lie in [{LOWER[index]}, {UPPER[index]}]; got {value}"
                 )
             object.__setattr__(self, name, value)
 
@@ -59,7 +58,7 @@ class GroupParams:
         array = np.asarray(g, dtype=np.float64)
         if array.shape != (4,):
             raise EdmError(f"GroupParams.from_array expects shape (4,); got {array.shape}")
-        return cls(**{name: float(v) for name, v in zip(PARAMETER_NAMES, array)})
+        return cls(**{name: float(v) for name, v in zip(PARAMETER_NAMES, array, strict=True)})
 
     @classmethod
     def lowest(cls) -> GroupParams:

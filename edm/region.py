@@ -33,7 +33,7 @@ from edm.params import GroupParams
 
 __all__ = ["DEFAULT_RESOLUTION", "InvisibilityRegion", "caps_for", "shrink_into"]
 
-#: Simplex-grid resolution of the inscribed polytope (35 rays, 62 facets); see :class:`InvisibilityRegion`.
+#: Simplex-grid resolution of the inscribed polytope (35 rays, 62 facets).
 DEFAULT_RESOLUTION = 4
 _INSIDE = 1.0 - 1e-12  # boundary points are pulled this far inside against rounding
 _GRAM = WEIGHTED_MATRIX.T @ WEIGHTED_MATRIX
@@ -242,7 +242,11 @@ def _face_ellipsoid(
     free = ~fixed
     m_free, offset = WEIGHTED_MATRIX[:, free], WEIGHTED_MATRIX[:, fixed] @ d_fixed[fixed]
     if not free.any():
-        return (m_free, np.zeros(0), -1.0) if offset @ offset > radius**2 else (m_free, np.zeros(0), 0.0)
+        return (
+            (m_free, np.zeros(0), -1.0)
+            if offset @ offset > radius**2
+            else (m_free, np.zeros(0), 0.0)
+        )
     gram = m_free.T @ m_free
     centre = -np.linalg.solve(gram, m_free.T @ offset)
     residual = offset + m_free @ centre
@@ -277,7 +281,7 @@ def _project_onto_ellipsoid(z: np.ndarray, m: np.ndarray, rho: float) -> np.ndar
 def _project_in_face(
     target: np.ndarray, fixed: np.ndarray, d_fixed: np.ndarray, radius: float
 ) -> np.ndarray | None:
-    """Projection of ``target`` (offset from LOWER) onto ellipsoid ∩ face, or None if outside box."""
+    """Project ``target`` (offset from LOWER) onto ellipsoid ∩ face; None if it leaves the box."""
     restricted = _face_ellipsoid(fixed, d_fixed, radius)
     if restricted is None or restricted[2] < 0.0:
         return None
@@ -358,6 +362,8 @@ def caps_for(s_min: float, weights: np.ndarray | None = None) -> GroupParams:
             continue
         candidate = shrink_into(LOWER + np.clip(d, 0.0, span), s_min)
         key = (float(w @ candidate), float(invisibility_unchecked(candidate)))
-        if key[0] > best_key[0] + 1e-12 or (abs(key[0] - best_key[0]) <= 1e-12 and key[1] > best_key[1]):
+        if key[0] > best_key[0] + 1e-12 or (
+            abs(key[0] - best_key[0]) <= 1e-12 and key[1] > best_key[1]
+        ):
             best, best_key = candidate, key
     return GroupParams.from_array(best)

@@ -19,7 +19,6 @@ COMMAND_MODULES: tuple[str, ...] = (
     "demo",
     "edm",
     "predict_eval",
-    "plan",
     "serve",
     "client",
     "replay",

@@ -19,7 +19,22 @@ def test_version_and_help(capsys):
 
 
 def test_edm_prints_features_and_s(capsys):
-    assert main(["edm", "--neighbor-dist", "5", "--radius", "0.7", "--speed", "1.5", "--cohesion", "0.5"]) == 0
+    assert (
+        main(
+            [
+                "edm",
+                "--neighbor-dist",
+                "5",
+                "--radius",
+                "0.7",
+                "--speed",
+                "1.5",
+                "--cohesion",
+                "0.5",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert re.search(r"^\s+s\s+0\.6951$", out, re.MULTILINE)
 

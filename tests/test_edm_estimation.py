@@ -40,7 +40,9 @@ def test_radius_is_the_smallest_clearance_to_non_members():
     estimate = edm.estimate_group_params(positions, velocities, dt=0.4, others=others)
     assert estimate.params.radius == pytest.approx(1.1, rel=1e-12)
     assert estimate.observed.tolist() == [True, True, True, True]
-    offset = edm.estimate_group_params(positions, velocities, dt=0.4, others=others, clearance_offset=0.6)
+    offset = edm.estimate_group_params(
+        positions, velocities, dt=0.4, others=others, clearance_offset=0.6
+    )
     assert offset.params.radius == pytest.approx(0.5, rel=1e-12)
     alone = edm.estimate_group_params(positions, velocities, dt=0.4)
     assert alone.params.radius == edm.LOWER[1] and not alone.observed[1]
@@ -66,7 +68,12 @@ def test_estimate_reports_clipping_and_s():
     positions, velocities = _marching_group(rng, speed=3.0, heading=0.0, spacing=1.0)
     estimate = edm.estimate_group_params(positions, velocities, dt=0.4)
     assert estimate.raw[2] == pytest.approx(3.0)
-    assert estimate.params.pref_speed == 2.2 and estimate.clipped.tolist() == [False, False, True, False]
+    assert estimate.params.pref_speed == 2.2 and estimate.clipped.tolist() == [
+        False,
+        False,
+        True,
+        False,
+    ]
     assert estimate.invisibility == pytest.approx(estimate.params.invisibility)
 
 
@@ -75,9 +82,15 @@ def test_estimate_reports_clipping_and_s():
     [
         ({"positions": np.zeros((5, 2))}, r"positions must have shape \(T, n, 2\)"),
         ({"positions": np.full((3, 2, 2), np.nan)}, "positions must be finite"),
-        ({"positions": np.zeros((3, 2, 2)), "velocities": np.zeros((3, 3, 2))}, "velocities must have the shape"),
+        (
+            {"positions": np.zeros((3, 2, 2)), "velocities": np.zeros((3, 3, 2))},
+            "velocities must have the shape",
+        ),
         ({"positions": np.zeros((3, 2, 2)), "dt": 0.0}, "dt must be > 0"),
-        ({"positions": np.zeros((3, 2, 2)), "others": [np.zeros((1, 2))]}, "one array per time step"),
+        (
+            {"positions": np.zeros((3, 2, 2)), "others": [np.zeros((1, 2))]},
+            "one array per time step",
+        ),
     ],
 )
 def test_estimator_rejects_bad_input(kwargs, message):
@@ -86,8 +99,12 @@ def test_estimator_rejects_bad_input(kwargs, message):
 
 
 def _scene():
-    positions = np.array([[0, 0], [1.0, 0.2], [1.8, -0.1], [8, 8], [8.7, 8.2], [-5, 3], [-5.5, 3.2]])
-    velocities = np.array([[1.2, 0], [1.2, 0.1], [1.1, 0], [0, -1.3], [0.1, -1.3], [1.4, 0], [-1.4, 0]])
+    positions = np.array(
+        [[0, 0], [1.0, 0.2], [1.8, -0.1], [8, 8], [8.7, 8.2], [-5, 3], [-5.5, 3.2]]
+    )
+    velocities = np.array(
+        [[1.2, 0], [1.2, 0.1], [1.1, 0], [0, -1.3], [0.1, -1.3], [1.4, 0], [-1.4, 0]]
+    )
     return positions, velocities
 
 
@@ -98,13 +115,19 @@ def test_grouping_separates_proximity_and_velocity():
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.permutations(range(7)), st.floats(-np.pi, np.pi), st.tuples(st.floats(-50, 50), st.floats(-50, 50)))
+@given(
+    st.permutations(range(7)),
+    st.floats(-np.pi, np.pi),
+    st.tuples(st.floats(-50, 50), st.floats(-50, 50)),
+)
 def test_grouping_is_invariant_to_order_and_rigid_motion(order, angle, shift):
     positions, velocities = _scene()
     reference = edm.group_pedestrians(positions, velocities)
     rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
     order = np.array(order)
-    moved = edm.group_pedestrians(positions[order] @ rotation.T + np.array(shift), velocities[order] @ rotation.T)
+    moved = edm.group_pedestrians(
+        positions[order] @ rotation.T + np.array(shift), velocities[order] @ rotation.T
+    )
     same_group = reference[:, None] == reference[None, :]
     moved_same = np.empty_like(same_group)
     moved_same[np.ix_(order, order)] = moved[:, None] == moved[None, :]

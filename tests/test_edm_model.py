@@ -7,7 +7,9 @@ from hypothesis import strategies as st
 
 import edm
 
-BOX = st.tuples(*(st.floats(float(lo), float(hi)) for lo, hi in zip(edm.LOWER, edm.UPPER)))
+BOX = st.tuples(
+    *(st.floats(float(lo), float(hi)) for lo, hi in zip(edm.LOWER, edm.UPPER, strict=True))
+)
 
 
 def test_invisibility_at_the_corners_and_defaults():
@@ -22,7 +24,9 @@ def test_features_follow_eq3_and_eq5_written_out():
     x = np.array([(7 - 5) / 14, (1.1 - 0.7) / 3.4, (1.9 - 1.5) / 2, (0.3 - 0.5) / 1.8])
     np.testing.assert_allclose(edm.normalise(g), x, rtol=1e-15)
     np.testing.assert_allclose(edm.features(g), edm.FEATURE_MATRIX @ x, rtol=1e-14)
-    expected_s = 1 - np.linalg.norm(edm.features(g) - edm.E_MIN) / np.linalg.norm(edm.E_MAX - edm.E_MIN)
+    expected_s = 1 - np.linalg.norm(edm.features(g) - edm.E_MIN) / np.linalg.norm(
+        edm.E_MAX - edm.E_MIN
+    )
     assert edm.invisibility(g) == pytest.approx(expected_s, rel=1e-14)
 
 

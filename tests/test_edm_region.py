@@ -35,7 +35,9 @@ def test_polytope_points_satisfy_the_exact_bound(s_min, seed):
 def test_changing_s_min_only_rescales_b():
     a, b = edm.InvisibilityRegion(0.3), edm.InvisibilityRegion(0.8)
     assert a.A is b.A
-    np.testing.assert_allclose(b.b - b.A @ edm.LOWER, (a.b - a.A @ edm.LOWER) * (0.2 / 0.7), rtol=1e-12)
+    np.testing.assert_allclose(
+        b.b - b.A @ edm.LOWER, (a.b - a.A @ edm.LOWER) * (0.2 / 0.7), rtol=1e-12
+    )
     assert a.with_s_min(0.8).b.tolist() == b.b.tolist()
 
 
@@ -79,14 +81,16 @@ def test_project_leaves_inside_points_alone():
 
 
 def _grid_best(s_min, weights, steps=21):
-    axes = [np.linspace(lo, hi, steps) for lo, hi in zip(edm.LOWER, edm.UPPER)]
+    axes = [np.linspace(lo, hi, steps) for lo, hi in zip(edm.LOWER, edm.UPPER, strict=True)]
     grid = np.array(list(itertools.product(*axes)))
     feasible = grid[edm.invisibility(grid) >= s_min]
     return np.max(feasible @ weights)
 
 
 @pytest.mark.parametrize("s_min", [0.0, 0.4, 0.7, 0.9, 1.0])
-@pytest.mark.parametrize("weights", [None, (0, 0, 1, 0), (1, 1, 1, 1), (0.1, 2, 0.5, 1), (0, 0, 0, 1)])
+@pytest.mark.parametrize(
+    "weights", [None, (0, 0, 1, 0), (1, 1, 1, 1), (0.1, 2, 0.5, 1), (0, 0, 0, 1)]
+)
 def test_caps_agree_with_brute_force(s_min, weights):
     w = np.array([0, 0, 1, 0] if weights is None else weights, dtype=float)
     caps = edm.caps_for(s_min, weights)

@@ -40,7 +40,11 @@ def test_mpc_uses_only_types_of_prediction():
     for path in sorted((ROOT / "mpc").rglob("*.py")):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
-            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("prediction"):
+            if (
+                isinstance(node, ast.ImportFrom)
+                and node.module
+                and node.module.startswith("prediction")
+            ):
                 assert node.module in {"prediction", "prediction.types"}, path
                 if node.module == "prediction":
                     assert {a.name for a in node.names} <= {"PredictedCrowd"}, path

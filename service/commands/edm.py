@@ -31,8 +31,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def _describe_params(edm, params) -> dict:
     return {
-        "params": dict(zip(edm.PARAMETER_NAMES, params.as_array().tolist())),
-        "features": dict(zip(edm.FEATURE_NAMES, params.features.tolist())),
+        "params": dict(zip(edm.PARAMETER_NAMES, params.as_array().tolist(), strict=True)),
+        "features": dict(zip(edm.FEATURE_NAMES, params.features.tolist(), strict=True)),
         "s": params.invisibility,
     }
 
@@ -47,8 +47,8 @@ def _describe_caps(edm, s_min: float, weights) -> dict:
             "facets": int(region.A.shape[0]),
             "resolution": region.resolution,
             "tightness": region.tightness,
-            "lower": dict(zip(edm.PARAMETER_NAMES, region.lower.tolist())),
-            "upper": dict(zip(edm.PARAMETER_NAMES, region.upper.tolist())),
+            "lower": dict(zip(edm.PARAMETER_NAMES, region.lower.tolist(), strict=True)),
+            "upper": dict(zip(edm.PARAMETER_NAMES, region.upper.tolist(), strict=True)),
         },
     }
 
