@@ -1,7 +1,9 @@
-"""The ``sinav`` command line: one sub-command per module in :mod:`service.commands`.
+"""The ``sinav`` command line: one sub-command per module listed in :data:`COMMAND_MODULES`.
 
 Each command module defines ``NAME``, ``HELP``, ``configure(parser)`` and ``run(args) -> int``;
-heavy imports happen inside ``run`` so that ``sinav --help`` stays fast.
+heavy imports happen inside ``run`` so that ``sinav --help`` stays fast. The command line is the
+composition root: it names the benchmark's commands (``bench.commands``) without importing the
+benchmark into the service, which keeps DESIGN's rule that nothing imports ``bench``.
 """
 
 from __future__ import annotations
@@ -16,12 +18,12 @@ from importlib.metadata import PackageNotFoundError, version
 __all__ = ["COMMAND_MODULES", "build_parser", "main"]
 
 COMMAND_MODULES: tuple[str, ...] = (
-    "demo",
-    "edm",
-    "predict_eval",
-    "serve",
-    "client",
-    "replay",
+    "bench.commands.demo",
+    "service.commands.edm",
+    "service.commands.predict_eval",
+    "service.commands.serve",
+    "service.commands.client",
+    "bench.commands.replay",
 )
 
 
@@ -33,14 +35,7 @@ def _package_version() -> str:
 
 
 def _available_commands() -> list:
-    modules = []
-    for name in COMMAND_MODULES:
-        try:
-            modules.append(importlib.import_module(f"service.commands.{name}"))
-        except ModuleNotFoundError as error:
-            if error.name != f"service.commands.{name}":
-                raise
-    return modules
+    return [importlib.import_module(name) for name in COMMAND_MODULES]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,40 @@
+"""``sinav demo``: the main job, a replay benchmark on the bundled zara01 crowd with defaults."""
+
+from __future__ import annotations
+
+import argparse
+
+from bench.commands.replay import add_run_options, execute
+
+NAME = "demo"
+HELP = "run the replay benchmark on the bundled zara01 crowd (sinav vs baselines, < 2 min)"
+
+#: Defaults of the demo: 8 transit episodes of up to 30 s on zara01, reactive crowd, 3 robots,
+#: sinav against its no-social variant, ORCA and straight-line robots.
+DEMO_PLANNERS = ("sinav", "sinav-nosocial", "orca", "straight")
+DEMO_EPISODES = 8
+DEMO_DURATION = 30.0
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the ``demo`` options (only execution and output; the benchmark is fixed)."""
+    parser.add_argument("--seed", type=int, default=0, help="episode seed (0)")
+    add_run_options(parser, out_default="./sinav-demo")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo replay and print the summary table and where the report is."""
+    import sinav_data
+
+    return execute(
+        args,
+        data=sinav_data.DEFAULT_SEQUENCE,
+        scenario="transit",
+        crowd="reactive",
+        robots=3,
+        planners=DEMO_PLANNERS,
+        s_min=0.7,
+        episodes=DEMO_EPISODES,
+        seed=args.seed,
+        duration=DEMO_DURATION,
+    )

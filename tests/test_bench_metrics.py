@@ -1,0 +1,211 @@
+"""Replay metrics on hand-made trajectories (bench.metrics, bench.report.summarise)."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from matplotlib.path import Path as MplPath
+
+from bench import metrics as m
+from bench.report import summarise
+
+DT = 0.4
+BODY = 0.6  # robot radius 0.3 + pedestrian radius 0.3
+
+
+def _line(start, velocity, steps, dt=DT):
+    start, velocity = np.asarray(start, float), np.asarray(velocity, float)
+    return start + dt * np.arange(steps + 1)[:, None] * velocity
+
+
+finite = st.floats(-10, 10, allow_nan=False)
+points = st.tuples(finite, finite)
+
+
+@settings(max_examples=50, deadline=None)
+@given(points, points, points, points)
+def test_segment_min_distance_matches_dense_sampling(a0, a1, b0, b1):
+    a0, a1, b0, b1 = map(np.array, (a0, a1, b0, b1))
+    distance, tau = m.segment_min_distance(a0, a1, b0, b1)
+    taus = np.linspace(0, 1, 20001)[:, None]
+    sampled = np.linalg.norm((a0 + taus * (a1 - a0)) - (b0 + taus * (b1 - b0)), axis=1)
+    assert 0.0 <= tau <= 1.0
+    assert distance <= sampled.min() + 1e-9
+    assert distance >= sampled.min() - 2e-3 * (1 + np.abs(np.r_[a0, a1, b0, b1]).max())
+
+
+def test_a_pass_between_samples_is_a_collision():
+    # robot and pedestrian swap places within one step: samples are 2 m apart, paths cross
+    robots = np.array([[[0.0, 0.0]], [[2.0, 0.0]]])
+    peds = np.array([[[2.0, 0.0]], [[0.0, 0.0]]])
+    present = np.ones((2, 1), bool)
+    counts = m.collision_counts(robots, peds, present, dt=DT, collision_distance=BODY)
+    assert counts.total == 1
+    assert counts.robot_caused == 1  # the robot moved toward the pedestrian
+
+
+def test_robot_driving_into_a_standing_pedestrian_is_robot_caused():
+    robots = _line([0, 0], [1.0, 0], 10)[:, None]
+    peds = np.full((11, 1, 2), [3.0, 0.0])
+    present = np.ones((11, 1), bool)
+    counts = m.collision_counts(robots, peds, present, dt=DT, collision_distance=BODY)
+    assert (counts.robot_caused, counts.pedestrian_caused) == (1, 0)  # one event, not per step
+
+
+def test_pedestrian_walking_into_a_robot_at_rest_is_pedestrian_caused():
+    robots = np.zeros((11, 1, 2))
+    peds = _line([-3, 0.1], [1.0, 0], 10)[:, None]
+    present = np.ones((11, 1), bool)
+    counts = m.collision_counts(robots, peds, present, dt=DT, collision_distance=BODY)
+    assert (counts.robot_caused, counts.pedestrian_caused) == (0, 1)
+
+
+def test_robot_moving_away_while_hit_from_behind_is_pedestrian_caused():
+    robots = _line([0, 0], [0.5, 0], 10)[:, None]
+    peds = _line([-2, 0], [1.5, 0], 10)[:, None]
+    present = np.ones((11, 1), bool)
+    counts = m.collision_counts(robots, peds, present, dt=DT, collision_distance=BODY)
+    assert counts.pedestrian_caused == 1 and counts.robot_caused == 0
+
+
+def test_leaving_and_coming_back_counts_two_events():
+    x = np.array([3, 1, 0.2, 0.2, 1, 3, 1, 0.2, 1, 3], float)
+    peds = np.stack([x, np.zeros_like(x)], axis=1)[:, None]
+    robots = np.zeros_like(peds)
+    present = np.ones((10, 1), bool)
+    counts = m.collision_counts(robots, peds, present, dt=DT, collision_distance=BODY)
+    assert counts.total == 2
+
+
+def test_a_pedestrian_appearing_in_front_of_a_moving_robot_is_not_robot_caused():
+    robots = _line([0, 0], [1.0, 0], 4)[:, None]
+    peds = np.full((5, 1, 2), [1.5, 0.0])
+    present = np.array([[False], [False], [True], [True], [True]])  # enters at 0.7 m ahead
+    counts = m.collision_counts(robots, peds, present, dt=DT, collision_distance=BODY)
+    assert (counts.robot_caused, counts.pedestrian_caused) == (0, 1)
+    present[:] = True  # in view all along: the robot drove into it
+    counts = m.collision_counts(robots, peds, present, dt=DT, collision_distance=BODY)
+    assert (counts.robot_caused, counts.pedestrian_caused) == (1, 0)
+
+
+def test_absence_resets_contact():
+    peds = np.zeros((4, 1, 2))
+    present = np.array([[True], [False], [True], [True]])
+    counts = m.collision_counts(np.zeros((4, 1, 2)), peds, present, dt=DT, collision_distance=BODY)
+    assert counts.total == 2  # contact at 0, absent at 1, back in contact at 2
+
+
+def test_robot_robot_collisions():
+    a = _line([0, 0], [1, 0], 5)
+    b = _line([4, 0], [-1, 0], 5)
+    assert m.robot_robot_collisions(np.stack([a, b], axis=1), robot_radius=0.3) == 1
+    far = _line([0, 5], [1, 0], 5)
+    assert m.robot_robot_collisions(np.stack([a, far], axis=1), robot_radius=0.3) == 0
+
+
+def test_proxemic_bands():
+    # closest clearance 1.0 m: inside personal (1.2) and social (3.6), not intimate (0.45)
+    peds = _line([-6, 1.6], [1, 0], 30)[:, None]
+    robots = np.zeros_like(peds)
+    present = np.ones((31, 1), bool)
+    distances = m.interval_min_distances(robots, peds, present)
+    found = m.proxemic_intrusions(distances, present, body_radii=BODY)
+    assert found == {"intimate": 0, "personal": 1, "social": 1}
+    assert distances.min() == pytest.approx(1.6, abs=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(points, min_size=5, max_size=40), st.integers(0, 10_000))
+def test_points_in_polygon_matches_matplotlib(queries, seed):
+    rng = np.random.default_rng(seed)
+    angles = np.sort(rng.uniform(0, 2 * np.pi, 7))
+    radii = rng.uniform(2, 8, 7)
+    polygon = np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1)
+    queries = np.array(queries)
+    ours = m.points_in_polygon(queries, polygon)
+    reference = MplPath(polygon).contains_points(queries)
+    # boundary points may go either way: compare only points clearly off the boundary
+    near = MplPath(polygon).contains_points(queries, radius=1e-6) != MplPath(
+        polygon
+    ).contains_points(queries, radius=-1e-6)
+    assert np.array_equal(ours[~near], reference[~near])
+
+
+def test_zone_intrusions():
+    zone = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
+    crossing = _line([-1, 1], [1, 0], 10, dt=0.5)  # enters at x = 0, leaves at x = 2
+    inside_from_start = np.full((11, 2), [1.0, 1.0])
+    x = np.array([-1, 1, 3, 1, 3, 3, 3, 3, 3, 3, 3], float)
+    twice = np.stack([x, np.ones_like(x)], axis=1)
+    peds = np.stack([crossing, inside_from_start, twice], axis=1)
+    present = np.ones((11, 3), bool)
+    assert m.zone_intrusions(peds, present, (zone,)) == (3, 2)
+    present[:, 0] = False
+    assert m.zone_intrusions(peds, present, (zone,)) == (2, 1)
+    assert m.zone_intrusions(peds, present, ()) == (0, 0)
+
+
+def test_path_length_arrival_and_jerk():
+    corner = np.array([[0, 0], [3, 0], [3, 4]], float)[:, None]
+    assert m.path_lengths(corner)[0] == pytest.approx(7.0)
+    robots = _line([0, 0], [1, 0], 10)[:, None]
+    times = m.arrival_times(robots, np.array([[2.0, 0.0]]), dt=DT, tolerance=0.3)
+    assert times[0] == pytest.approx(5 * DT)  # 2.0 m reached at step 5
+    never = m.arrival_times(robots, np.array([[0.0, 9.0]]), dt=DT, tolerance=0.3)
+    assert np.isinf(never[0])
+    constant_accel = (0.5 * DT * np.arange(12))[:, None, None] * np.array([1.0, 0.0])
+    assert m.jerk_rms(constant_accel, DT) == pytest.approx(0.0, abs=1e-9)
+    bump = np.zeros((5, 1, 2))
+    bump[2, 0, 0] = 1.0
+    assert m.jerk_rms(bump, DT) > 0
+
+
+def test_target_coverage():
+    peds = np.stack([_line([0, 0], [1, 0], 9), _line([0, 1], [1, 0], 9)], axis=1)
+    robots = np.full((10, 1, 2), [2.0, 0.5])
+    present = np.ones((10, 2), bool)
+    coverage = m.target_coverage(robots, peds, present, np.array([0, 1]), observe_range=1.0)
+    centroid_x = 0.4 * np.arange(10)
+    expected = np.mean(np.abs(centroid_x - 2.0) <= 1.0)
+    assert coverage == pytest.approx(expected)
+    assert m.target_coverage(robots, peds, present, np.array([], int), observe_range=1.0) is None
+
+
+def _record(index, planner, time_to_goal, intrusions, steps=10, satisfied=1.0):
+    return {
+        "planner": planner,
+        "index": index,
+        "metrics": {
+            "index": index, "success": True,
+            "collisions_pedestrian": {"robot_caused": 1, "pedestrian_caused": 2},
+            "collisions_robot": 0, "min_distance_m": 1.0 + index, "min_clearance_m": 0.4 + index,
+            "time_to_goal_s": time_to_goal, "path_length_m": 5.0, "jerk_rms": 0.1,
+            "intrusions": intrusions, "personal_space_intrusions": {b: 1 for b in m.PROXEMIC_BANDS},
+            "coverage": None, "s_realised_min": 0.8, "s_min_satisfied_fraction": satisfied,
+            "s_plan_min": None, "fallbacks": 1, "steps": steps, "sim_time_s": steps * DT,
+            "wall_s": 0.1,
+        },
+    }
+
+
+def test_summary_additional_time_and_intrusions_avoided():
+    reference = {
+        0: {"time_to_goal_s": 10.0}, 1: {"time_to_goal_s": 8.0}, 2: {"time_to_goal_s": None}
+    }
+    none = {0: {"intrusions": 5}, 1: {"intrusions": 2}, 2: {"intrusions": 1}}
+    records = [
+        _record(0, "sinav", 12.0, 1, steps=10, satisfied=1.0),
+        _record(1, "sinav", 10.0, 0, steps=30, satisfied=0.5),
+        _record(2, "sinav", 9.0, 3, steps=10, satisfied=1.0),
+    ]
+    summary = summarise(records, planner="sinav", reference=reference, no_robots=none,
+                        cycle_samples=np.array([1.0, 2.0, 3.0]))
+    assert summary["additional_time_pct"] == pytest.approx((20.0 + 25.0) / 2)  # episode 2 unpaired
+    assert summary["intrusions_avoided"] == (5 - 1) + (2 - 0) + (1 - 3)
+    assert summary["intrusions"] == 4
+    assert summary["collisions_pedestrian"] == {"robot_caused": 3, "pedestrian_caused": 6}
+    assert summary["min_distance_m"] == 1.0
+    assert summary["s_min_satisfied_fraction"] == pytest.approx((11 + 31 * 0.5 + 11) / 53)
+    assert summary["time_to_goal_s"] == pytest.approx(31.0 / 3)
+    assert summary["cycle_ms"]["max"] == 3.0
+    assert summary["realtime_factor"] == pytest.approx(50 * DT / 0.3)
