@@ -1,0 +1,547 @@
+"""JSON messages of the service (schema version :data:`SCHEMA`), decoded strictly with msgspec.
+
+Every message is a JSON object with ``"v": 1``. Decoding is strict: known fields only, exact
+types (an integer id is not a float, a bool is not a number), finite numbers, coordinates within
+``Limits.max_coordinate``, and sizes within :class:`Limits`. A message that fails raises
+:class:`service.errors.MessageError` with a ``reason``; the node counts and drops it.
+
+Conventions: positions in the world frame [m], velocities [m/s], headings [rad] counter-clockwise
+from the world x axis, stamps [s] in the senders' common time base (e.g. UNIX time).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+import msgspec
+import numpy as np
+
+from mpc import MpcWeights, Plan
+from prediction import DetectionFrame, FrameError, PredictedCrowd, TrackFrame
+from service.errors import MessageError
+from service.pipeline import PedestrianGroup
+
+__all__ = [
+    "REASONS",
+    "SCHEMA",
+    "CommandMsg",
+    "ConfigMsg",
+    "DetectionsMsg",
+    "GoalMsg",
+    "Limits",
+    "Pedestrian",
+    "RobotSample",
+    "RobotStateMsg",
+    "TracksMsg",
+    "WeightsMsg",
+    "decode_config",
+    "decode_detections",
+    "decode_goal",
+    "decode_robot_state",
+    "decode_tracks",
+    "encode",
+    "encode_command",
+    "encode_crowd",
+    "encode_groups",
+    "encode_plan",
+    "stop_command",
+]
+
+#: Schema version carried in every message as ``"v"``.
+SCHEMA = 1
+#: Reasons a received message is rejected (the status counts each).
+REASONS: tuple[str, ...] = (
+    "too_large",  # payload bytes or element counts above the limits
+    "decode",  # not JSON, wrong types, unknown or missing fields
+    "schema",  # "v" is not the supported schema version
+    "non_finite",  # NaN, inf, or a number that overflows to inf
+    "out_of_range",  # a coordinate beyond Limits.max_coordinate, a bad value
+    "invalid",  # well-formed but refused (duplicate ids, bad task, ...)
+    "out_of_order",  # a stamp not newer than the last accepted one
+)
+
+_ID = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+_Point = tuple[float, float]
+
+
+class _Header(msgspec.Struct):
+    v: int
+
+
+class Pedestrian(msgspec.Struct, array_like=True, forbid_unknown_fields=True):
+    """One tracked pedestrian, encoded as ``[id, x, y]`` or ``[id, x, y, vx, vy]``."""
+
+    id: _ID
+    x: float
+    y: float
+    vx: float | None = None
+    vy: float | None = None
+
+
+class TracksMsg(msgspec.Struct, forbid_unknown_fields=True):
+    """Pedestrians with track ids at one instant (key ``<prefix>/tracks``)."""
+
+    v: int
+    stamp: float
+    pedestrians: list[Pedestrian]
+
+
+class DetectionsMsg(msgspec.Struct, forbid_unknown_fields=True):
+    """Raw detections without ids (key ``<prefix>/detections``), rows ``[x, y]``."""
+
+    v: int
+    stamp: float
+    detections: list[_Point]
+
+
+class RobotStateMsg(msgspec.Struct, forbid_unknown_fields=True):
+    """One robot's state (key ``<prefix>/robots/<id>/state``)."""
+
+    v: int
+    stamp: float
+    position: _Point
+    velocity: _Point
+    heading: float | None = None
+
+
+class GoalMsg(msgspec.Struct, forbid_unknown_fields=True):
+    """A goal path for one robot (key ``<prefix>/robots/<id>/goal``); ``[]`` holds position."""
+
+    v: int
+    path: list[_Point]
+    stamp: float | None = None
+
+
+class WeightsMsg(msgspec.Struct, forbid_unknown_fields=True):
+    """Partial update of :class:`mpc.MpcWeights` (omitted fields keep their value)."""
+
+    tracking: float | None = None
+    terminal: float | None = None
+    velocity: float | None = None
+    effort: float | None = None
+    smoothness: float | None = None
+    caps: float | None = None
+    slack: float | None = None
+
+
+class ConfigMsg(msgspec.Struct, forbid_unknown_fields=True):
+    """Partial update of the task (key ``<prefix>/config``); omitted fields keep their value.
+
+    ``zones``, ``obstacles`` and ``targets`` replace the whole list when given.
+    """
+
+    v: int
+    s_min: float | None = None
+    mode: str | None = None
+    zones: list[list[_Point]] | None = None
+    obstacles: list[list[_Point]] | None = None
+    targets: list[list[_Point]] | None = None
+    weights: WeightsMsg | None = None
+
+
+class CommandMsg(msgspec.Struct, forbid_unknown_fields=True):
+    """Velocity command for one robot (key ``<prefix>/robots/<id>/cmd``).
+
+    ``velocity`` is the world-frame setpoint [m/s]; ``twist`` is (forward speed [m/s], yaw
+    rate [rad/s]). ``status`` is the :class:`mpc.PlanStatus` value, or ``"shutdown"`` for the
+    zero command sent when the planner stops. ``tracks_stamp`` and ``state_stamp`` are the
+    stamps of the newest pedestrian frame and of this robot's state the cycle used (None if
+    none was received), so a robot can measure the planner's latency.
+    """
+
+    v: int
+    robot: str
+    seq: int
+    stamp: float
+    velocity: _Point
+    twist: _Point
+    status: str
+    reason: str = ""
+    tracks_stamp: float | None = None
+    state_stamp: float | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Limits:
+    """Bounds applied while decoding.
+
+    Attributes
+    ----------
+    max_bytes : int
+        Largest payload.
+    max_pedestrians : int
+        Largest number of pedestrian rows or detections.
+    max_path_points : int
+        Largest goal path or polygon.
+    max_polygons : int
+        Largest number of zones, obstacles or targets.
+    max_coordinate : float
+        Largest absolute coordinate or velocity component [m], [m/s].
+    """
+
+    max_bytes: int = 1 << 20
+    max_pedestrians: int = 500
+    max_path_points: int = 256
+    max_polygons: int = 64
+    max_coordinate: float = 1e6
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RobotSample:
+    """A decoded robot state.
+
+    Attributes
+    ----------
+    stamp : float
+        [s]
+    position, velocity : ndarray, shape (2,)
+        World frame [m], [m/s].
+    heading : float or None
+        [rad]; None when the robot did not send one.
+    """
+
+    stamp: float
+    position: np.ndarray
+    velocity: np.ndarray
+    heading: float | None
+
+
+_DECODERS: dict[type, msgspec.json.Decoder] = {}
+_ENCODER = msgspec.json.Encoder()
+
+
+def _decode(payload: bytes, kind: type, limits: Limits) -> Any:
+    if len(payload) > limits.max_bytes:
+        raise MessageError(
+            f"payload of {len(payload)} bytes exceeds the limit of {limits.max_bytes}",
+            reason="too_large",
+        )
+    decoder = _DECODERS.get(kind)
+    if decoder is None:
+        decoder = _DECODERS[kind] = msgspec.json.Decoder(kind)
+    try:
+        message = decoder.decode(payload)
+    except msgspec.ValidationError as error:
+        try:
+            version = msgspec.json.decode(payload, type=_Header).v
+        except msgspec.MsgspecError:
+            version = SCHEMA
+        if version != SCHEMA:
+            raise MessageError(
+                f"{kind.__name__}: schema version must be {SCHEMA}; got {version}", reason="schema"
+            ) from None
+        reason = "non_finite" if "Number out of range" in str(error) else "decode"
+        raise MessageError(f"{kind.__name__}: {error}", reason=reason) from None
+    except msgspec.DecodeError as error:
+        raise MessageError(f"{kind.__name__}: {error}", reason="decode") from None
+    if message.v != SCHEMA:
+        raise MessageError(
+            f"{kind.__name__}: schema version must be {SCHEMA}; got {message.v}", reason="schema"
+        )
+    return message
+
+
+def _finite(owner: str, value: float, limits: Limits, *, coordinate: bool = True) -> float:
+    if not math.isfinite(value):
+        raise MessageError(f"{owner} must be finite; got {value}", reason="non_finite")
+    if coordinate and abs(value) > limits.max_coordinate:
+        raise MessageError(
+            f"{owner} must lie within +-{limits.max_coordinate:g}; got {value}",
+            reason="out_of_range",
+        )
+    return value
+
+
+def _array(owner: str, rows: Sequence[Any], limits: Limits, width: int = 2) -> np.ndarray:
+    array = np.array(rows, dtype=np.float64).reshape(-1, width)
+    if array.size and not np.all(np.isfinite(array)):
+        row = int(np.argwhere(~np.isfinite(array))[0, 0])
+        raise MessageError(f"{owner}[{row}] must be finite", reason="non_finite")
+    if array.size and np.abs(array).max() > limits.max_coordinate:
+        row = int(np.argwhere(np.abs(array) > limits.max_coordinate)[0, 0])
+        raise MessageError(
+            f"{owner}[{row}] must lie within +-{limits.max_coordinate:g}", reason="out_of_range"
+        )
+    return array
+
+
+def _count(owner: str, count: int, limit: int) -> None:
+    if count > limit:
+        raise MessageError(f"{owner} has {count} entries; the limit is {limit}", reason="too_large")
+
+
+def _frame_error(error: FrameError) -> MessageError:
+    reason = {"non_finite": "non_finite", "malformed": "decode"}.get(error.reason.value, "invalid")
+    return MessageError(str(error), reason=reason)
+
+
+def decode_tracks(payload: bytes, limits: Limits) -> TrackFrame:
+    """Decode a :class:`TracksMsg` into a :class:`prediction.TrackFrame`."""
+    message = _decode(payload, TracksMsg, limits)
+    _finite("tracks.stamp", message.stamp, limits, coordinate=False)
+    rows = message.pedestrians
+    _count("tracks.pedestrians", len(rows), limits.max_pedestrians)
+    with_velocity = [row.vx is not None for row in rows]
+    if (
+        any(with_velocity)
+        and not all(with_velocity)
+        or any((row.vx is None) != (row.vy is None) for row in rows)
+    ):
+        raise MessageError(
+            "tracks.pedestrians rows must all be [id, x, y] or all [id, x, y, vx, vy]",
+            reason="decode",
+        )
+    ids = np.array([row.id for row in rows], dtype=np.int64)
+    positions = _array("tracks.pedestrians", [(row.x, row.y) for row in rows], limits)
+    velocities = None
+    if rows and with_velocity[0]:
+        velocities = _array("tracks.velocities", [(row.vx, row.vy) for row in rows], limits)
+    try:
+        return TrackFrame(stamp=message.stamp, ids=ids, positions=positions, velocities=velocities)
+    except FrameError as error:
+        raise _frame_error(error) from None
+
+
+def decode_detections(payload: bytes, limits: Limits) -> DetectionFrame:
+    """Decode a :class:`DetectionsMsg` into a :class:`prediction.DetectionFrame`."""
+    message = _decode(payload, DetectionsMsg, limits)
+    _finite("detections.stamp", message.stamp, limits, coordinate=False)
+    _count("detections.detections", len(message.detections), limits.max_pedestrians)
+    positions = _array("detections.detections", message.detections, limits)
+    try:
+        return DetectionFrame(stamp=message.stamp, positions=positions)
+    except FrameError as error:
+        raise _frame_error(error) from None
+
+
+def decode_robot_state(payload: bytes, limits: Limits) -> RobotSample:
+    """Decode a :class:`RobotStateMsg`."""
+    message = _decode(payload, RobotStateMsg, limits)
+    _finite("state.stamp", message.stamp, limits, coordinate=False)
+    position = _array("state.position", [message.position], limits)[0]
+    velocity = _array("state.velocity", [message.velocity], limits)[0]
+    heading = message.heading
+    if heading is not None:
+        _finite("state.heading", heading, limits, coordinate=False)
+        if abs(heading) > 100.0:
+            raise MessageError(
+                f"state.heading must be within +-100 rad; got {heading}", reason="out_of_range"
+            )
+    return RobotSample(stamp=message.stamp, position=position, velocity=velocity, heading=heading)
+
+
+def decode_goal(payload: bytes, limits: Limits) -> np.ndarray | None:
+    """Decode a :class:`GoalMsg`: a goal path (K, 2), or None for an empty path (hold)."""
+    message = _decode(payload, GoalMsg, limits)
+    if message.stamp is not None:
+        _finite("goal.stamp", message.stamp, limits, coordinate=False)
+    _count("goal.path", len(message.path), limits.max_path_points)
+    path = _array("goal.path", message.path, limits)
+    return path if path.shape[0] else None
+
+
+def _polygons(owner: str, value: list | None, limits: Limits) -> tuple[np.ndarray, ...] | None:
+    if value is None:
+        return None
+    _count(owner, len(value), limits.max_polygons)
+    polygons = []
+    for index, polygon in enumerate(value):
+        _count(f"{owner}[{index}]", len(polygon), limits.max_path_points)
+        polygons.append(_array(f"{owner}[{index}]", polygon, limits))
+    return tuple(polygons)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ConfigUpdate:
+    """A decoded, checked-for-form :class:`ConfigMsg` (None = keep the current value)."""
+
+    s_min: float | None = None
+    mode: str | None = None
+    zones: tuple[np.ndarray, ...] | None = None
+    obstacles: tuple[np.ndarray, ...] | None = None
+    targets: tuple[np.ndarray, ...] | None = None
+    weights: dict[str, float] | None = None
+
+    def apply_weights(self, weights: MpcWeights) -> MpcWeights:
+        """``weights`` with this update's entries replaced (validated by MpcWeights)."""
+        if not self.weights:
+            return weights
+        values = {name: getattr(weights, name) for name in weights.__dataclass_fields__}
+        values.update(self.weights)
+        return MpcWeights(**values)
+
+
+def decode_config(payload: bytes, limits: Limits) -> ConfigUpdate:
+    """Decode a :class:`ConfigMsg` (semantic checks happen when the node applies it)."""
+    message = _decode(payload, ConfigMsg, limits)
+    if message.s_min is not None:
+        _finite("config.s_min", message.s_min, limits, coordinate=False)
+    weights = None
+    if message.weights is not None:
+        weights = {
+            name: _finite(f"config.weights.{name}", value, limits, coordinate=False)
+            for name in WeightsMsg.__struct_fields__
+            if (value := getattr(message.weights, name)) is not None
+        }
+    return ConfigUpdate(
+        s_min=message.s_min,
+        mode=message.mode,
+        zones=_polygons("config.zones", message.zones, limits),
+        obstacles=_polygons("config.obstacles", message.obstacles, limits),
+        targets=_polygons("config.targets", message.targets, limits),
+        weights=weights,
+    )
+
+
+# ---------------------------------------------------------------------- encoding
+def encode(message: Any) -> bytes:
+    """JSON bytes of a message struct or a plain JSON-ready object."""
+    return _ENCODER.encode(message)
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def encode_command(
+    robot: str,
+    seq: int,
+    stamp: float,
+    plan: Plan,
+    index: int,
+    velocity: np.ndarray | None = None,
+    *,
+    tracks_stamp: float | None = None,
+    state_stamp: float | None = None,
+) -> bytes:
+    """The :class:`CommandMsg` of robot ``index`` of ``plan`` (``velocity`` overrides it)."""
+    command = plan.velocity_commands[index] if velocity is None else velocity
+    twist = plan.twist_commands[index]
+    return encode(
+        CommandMsg(
+            v=SCHEMA,
+            robot=robot,
+            seq=seq,
+            stamp=float(stamp),
+            velocity=(float(command[0]), float(command[1])),
+            twist=(float(twist[0]), float(twist[1])),
+            status=plan.status.value,
+            reason=plan.reason,
+            tracks_stamp=tracks_stamp,
+            state_stamp=state_stamp,
+        )
+    )
+
+
+def stop_command(robot: str, seq: int, stamp: float, reason: str) -> bytes:
+    """A zero-velocity command with status ``"shutdown"``."""
+    return encode(
+        CommandMsg(
+            v=SCHEMA,
+            robot=robot,
+            seq=seq,
+            stamp=float(stamp),
+            velocity=(0.0, 0.0),
+            twist=(0.0, 0.0),
+            status="shutdown",
+            reason=reason,
+        )
+    )
+
+
+def _caps(g: Any) -> dict[str, float]:
+    return {
+        "neighbor_dist": g.neighbor_dist,
+        "radius": g.radius,
+        "pref_speed": g.pref_speed,
+        "cohesion": g.cohesion,
+    }
+
+
+def encode_plan(plan: Plan, *, robots: Sequence[str], seq: int, extra: dict | None = None) -> bytes:
+    """The full plan: trajectories, caps g, s, status and timings (key ``<prefix>/plan``)."""
+    message = {
+        "v": SCHEMA,
+        "seq": seq,
+        "stamp": plan.stamp,
+        "dt": plan.dt,
+        "status": plan.status.value,
+        "reason": plan.reason,
+        "mode": plan.mode,
+        "solver": plan.solver,
+        "model": plan.model.value,
+        "robots": list(robots),
+        "positions": plan.positions.tolist(),
+        "velocities": plan.velocities.tolist(),
+        "headings": plan.headings.tolist(),
+        "velocity_commands": plan.velocity_commands.tolist(),
+        "twist_commands": plan.twist_commands.tolist(),
+        "g": _caps(plan.g),
+        "s": plan.s,
+        "s_min": plan.s_min,
+        "s_bound": plan.s_bound,
+        "slack_total": plan.slack_total,
+        "slack": dict(plan.slack),
+        "min_clearance": _finite_or_none(plan.min_clearance),
+        "iterations": plan.iterations,
+        "timings": {
+            "build_ms": plan.timings.build_ms,
+            "solve_ms": plan.timings.solve_ms,
+            "total_ms": plan.timings.total_ms,
+        },
+    }
+    if extra:
+        message.update(extra)
+    return encode(message)
+
+
+def encode_crowd(crowd: PredictedCrowd, *, seq: int) -> bytes:
+    """The predicted crowd (key ``<prefix>/crowd``); covariances as ``[xx, xy, yy]`` [m^2]."""
+    cov = crowd.covariances
+    return encode(
+        {
+            "v": SCHEMA,
+            "seq": seq,
+            "stamp": crowd.stamp,
+            "dt": crowd.dt,
+            "ids": crowd.ids.tolist(),
+            "positions": crowd.positions.tolist(),
+            "velocities": crowd.velocities.tolist(),
+            "means": crowd.means.tolist(),
+            "covariances": np.stack(
+                [cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]], axis=-1
+            ).tolist(),
+        }
+    )
+
+
+def encode_groups(groups: Sequence[PedestrianGroup], *, stamp: float, seq: int) -> bytes:
+    """Pedestrian groups with their features E and invisibility s (key ``<prefix>/groups``)."""
+    return encode(
+        {
+            "v": SCHEMA,
+            "seq": seq,
+            "stamp": stamp,
+            "groups": [
+                {
+                    "label": group.label,
+                    "ids": group.ids.tolist(),
+                    "centroid": group.centroid.tolist(),
+                    "velocity": group.velocity.tolist(),
+                    "params": _caps(group.params),
+                    "features": dict(
+                        zip(
+                            ("friendliness", "creepiness", "comfort", "unnerving"),
+                            group.features.tolist(),
+                            strict=True,
+                        )
+                    ),
+                    "s": group.invisibility,
+                }
+                for group in groups
+            ],
+        }
+    )

@@ -1,0 +1,141 @@
+"""ROS 2 interop: rmw_zenoh key expressions, attachments and CDR payloads (service.ros2)."""
+
+import dataclasses
+import json
+import time
+
+import numpy as np
+import pytest
+import zenoh.ext as zext
+from rosbags.typesys import Stores, get_typestore
+
+from service import ros2
+from service.config import config_from_mapping
+
+# Quoted in ros2/rmw_zenoh docs/design.md ("Topic and Service name mapping").
+DESIGN_DOC_CHATTER = (
+    "0/chatter/std_msgs::msg::dds_::String_/"
+    "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+)
+DESIGN_DOC_NAMESPACED = (
+    "0/robot1/chatter/std_msgs::msg::dds_::String_/"
+    "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+)
+
+
+@pytest.mark.parametrize("distro", sorted(ros2.TYPE_HASHES))
+def test_type_hashes_are_the_rep2016_hashes_of_the_distro(distro):
+    store = get_typestore({"jazzy": Stores.ROS2_JAZZY, "kilted": Stores.ROS2_KILTED}[distro])
+    for type_name, expected in ros2.TYPE_HASHES[distro].items():
+        assert store.hash_rihs01(type_name) == expected
+
+
+def test_key_format_reproduces_the_rmw_zenoh_design_examples():
+    string_hash = get_typestore(Stores.ROS2_JAZZY).hash_rihs01("std_msgs/msg/String")
+    assert ros2.topic_key(0, "/chatter", "std_msgs/msg/String", string_hash) == DESIGN_DOC_CHATTER
+    assert ros2.topic_key(0, "/robot1/chatter", "std_msgs/msg/String", string_hash) == (
+        DESIGN_DOC_NAMESPACED
+    )
+    topic = ros2.RosTopic(name="/robot0/cmd_vel", type_name=ros2.TWIST, domain_id=7)
+    assert topic.key == (
+        "7/robot0/cmd_vel/geometry_msgs::msg::dds_::Twist_/" + ros2.TYPE_HASHES["jazzy"][ros2.TWIST]
+    )
+    with pytest.raises(ValueError, match="fully qualified"):
+        ros2.RosTopic(name="robot0/cmd_vel", type_name=ros2.TWIST)
+
+
+def test_attachment_matches_the_zenoh_ext_serializer_layout():
+    gid = bytes(range(16))
+    ours = ros2.attachment(42, 1_700_000_000_123_456_789, gid)
+    reference = zext.z_serialize((zext.Int64(42), zext.Int64(1_700_000_000_123_456_789), gid))
+    assert ours == reference.to_bytes()
+    assert len(ours) == 8 + 8 + 1 + 16
+    assert ros2.decode_attachment(ours) == (42, 1_700_000_000_123_456_789, gid)
+    assert zext.z_deserialize(tuple[zext.Int64, zext.Int64, bytes], reference) == (
+        42,
+        1_700_000_000_123_456_789,
+        gid,
+    )
+
+
+def test_twist_and_path_round_trip_through_cdr():
+    data = ros2.encode_twist(0.7, -0.2, 0.3)
+    assert data[:4] == b"\x00\x01\x00\x00"  # CDR little endian encapsulation
+    assert ros2.decode_twist(data) == pytest.approx((0.7, -0.2, 0.3))
+    rng = np.random.default_rng(4)
+    positions = rng.uniform(-5, 5, (6, 2))
+    headings = rng.uniform(-3, 3, 6)
+    path = ros2.encode_path(positions, headings, stamp=12.25, dt=0.2, frame_id="map")
+    got_positions, got_yaws, stamp, frame = ros2.decode_path(path)
+    np.testing.assert_allclose(got_positions, positions)
+    np.testing.assert_allclose(np.angle(np.exp(1j * (got_yaws - headings))), 0.0, atol=1e-12)
+    assert stamp == pytest.approx(12.25) and frame == "map"
+
+
+def test_liveliness_tokens_follow_the_documented_layout():
+    topic = ros2.RosTopic(name="/robot0/cmd_vel", type_name=ros2.TWIST)
+    token = ros2.publisher_token(topic, zid="abc", node_id=0, entity_id=3, node_name="planner")
+    parts = token.split("/")
+    assert parts[:6] == ["@ros2_lv", "0", "abc", "0", "3", "MP"]
+    assert parts[8:12] == [
+        "planner",
+        "%robot0%cmd_vel",
+        "geometry_msgs::msg::dds_::Twist_",
+        topic.type_hash,
+    ]
+    assert ros2.node_token(0, "abc", 0, "planner") == "@ros2_lv/0/abc/0/0/NN/%/%/planner"
+
+
+def test_node_publishes_twist_and_path_on_rmw_zenoh_keys(start_planner, open_peer):
+    config = config_from_mapping(
+        {
+            "service": {"robots": ["r0"], "rate": 40.0},
+            "ros": {"enabled": True, "domain_id": 3},
+            "watchdog": {"max_track_age": 0.3, "max_robot_age": 0.3},
+        }
+    )
+    planner = start_planner(config)
+    peer = open_peer(planner.endpoint)
+    twist_key = ros2.RosTopic(name="/r0/cmd_vel", type_name=ros2.TWIST, domain_id=3).key
+    path_key = ros2.RosTopic(name="/r0/plan", type_name=ros2.PATH, domain_id=3).key
+    twists = peer.inbox(twist_key)
+    paths = peer.inbox(path_key)
+    tokens = peer.liveliness_inbox("@ros2_lv/3/**")
+    state = {
+        "v": 1,
+        "stamp": time.time(),
+        "position": [1.0, 2.0],
+        "velocity": [0.4, 0.0],
+        "heading": 0.0,
+    }
+    peer.put("sinav/robots/r0/state", state)
+    deadline = time.monotonic() + 10
+    while len(twists.items) < 3 and time.monotonic() < deadline:
+        state["stamp"] = time.time()
+        peer.put("sinav/robots/r0/state", state)
+        time.sleep(0.02)
+    items = twists.items
+    assert len(items) >= 3
+    sequence = [ros2.decode_attachment(item[2])[0] for item in items]
+    assert sequence == sorted(sequence) and len(set(sequence)) == len(sequence)
+    gids = {ros2.decode_attachment(item[2])[2] for item in items}
+    assert len(gids) == 1
+    # no tracks: the planner brakes, the body-frame forward speed falls below the reported 0.4
+    linear_x, linear_y, _ = ros2.decode_twist(items[-1][1])
+    assert 0.0 <= linear_x < 0.4 and abs(linear_y) < 1e-9
+    paths.wait_for(lambda items: len(items) >= 1, raw=True)
+    positions, _, _, frame = ros2.decode_path(paths.items[-1][1])
+    assert frame == "map" and positions.shape == (config.mpc.horizon + 1, 2)
+    tokens.wait_for(lambda items: any("/MP/" in item[0] for item in items), timeout=5, raw=True)
+    keys = {item[0] for item in tokens.items}
+    assert any(key.endswith("/NN/%/%/sinav_planner") for key in keys)
+    assert any("%r0%cmd_vel/geometry_msgs::msg::dds_::Twist_" in key for key in keys)
+    planner.stop()
+    # the final command is zero on the ROS topic too
+    twists.wait_for(lambda items: ros2.decode_twist(items[-1][1]) == (0.0, 0.0, 0.0), raw=True)
+
+
+def test_dataclass_replace_keeps_ros_settings_valid():
+    config = config_from_mapping({"ros": {"enabled": True}})
+    assert dataclasses.replace(config.ros, domain_id=5).domain_id == 5
+    assert json.dumps(config.as_dict()["ros"])
