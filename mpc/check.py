@@ -1,0 +1,293 @@
+r"""Turn a solver's vector into a plan that is exact where the planner promises, or reject it.
+
+1. The controls are clipped into the limits (a solver may overshoot by its tolerance) and the
+   trajectory is *rolled out* with the model from the measured state, so positions and speeds
+   are those the robots will really follow under the model.
+2. The caps are made exact. The realised behaviour sets lower bounds on what the caps must
+   allow: ``pref_speed >= max planned speed``, ``cohesion >= 1 - (d_min - d0) / spread`` from
+   the smallest planned robot spacing, ``neighbor_dist >=`` the radius pedestrians were
+   selected within. Between that *realised* vector ``g_need`` and the solver's caps
+   (raised to ``g_need`` where needed) ``g_hi >= g_need``, ``s`` falls monotonically
+   (it decreases strictly in every parameter), so the largest ``lambda`` in [0, 1] with
+   ``s(g_need + lambda (g_hi - g_need)) >= s_bound`` is a root of a quadratic; it is checked
+   with the exact formula. The published caps bound the realised behaviour *and* satisfy the
+   bound exactly, whatever the solver's tolerance.
+3. The plan is checked: finite, within the acceleration / turn-rate / speed limits, ``s(g)``,
+   and clearance to every predicted pedestrian, robot and obstacle at the first steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+import edm
+from mpc.geometry import nearest_on_segments
+from mpc.models import STATE_SIZE, rollout, step
+from mpc.problem import CycleScene
+from mpc.structure import QpStructure
+from mpc.types import MpcConfig, RobotModel
+
+__all__ = ["CheckedPlan", "exact_caps", "finalize", "realised_rollout"]
+
+_SLACK_TOLERANCE = 5e-3  # [m]: solver-tolerance-sized slack is not reported as use
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CheckedPlan:
+    """Outcome of :func:`finalize`."""
+
+    ok: bool
+    reason: str
+    states: np.ndarray  # (M, N + 1, 4)
+    controls: np.ndarray  # (M, N, 2)
+    g: np.ndarray  # (4,)
+    s: float
+    slack: dict[str, float]
+    slack_total: float
+    min_clearance: float
+
+
+def realised_rollout(
+    config: MpcConfig,
+    x0: np.ndarray,
+    controls: np.ndarray,
+    speed_limit: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Clip controls into the hard limits and roll the model out from ``x0``.
+
+    Double integrator: accelerations longer than ``max_accel`` are scaled back, then any new
+    velocity beyond ``max_speed`` is projected onto the speed disc (the acceleration that
+    results is no longer). Unicycle: forward acceleration within
+    ``[-min(a_max, v/dt), min(a_max, (v_max - v)/dt)]`` (no reversing, no overspeed) and yaw
+    rate within ``min(max_yaw_rate, max_curvature * v)``. A solver within tolerance moves by
+    about its tolerance; the result is exactly within the limits.
+
+    ``speed_limit`` (default ``max_speed``) lowers the speed disc, e.g. to the largest
+    ``pref_speed`` the invisibility bound allows.
+
+    Returns
+    -------
+    states : ndarray, shape (M, N + 1, 4)
+    controls : ndarray, shape (M, N, 2)
+    """
+    dt = config.dt
+    controls = np.array(controls, dtype=np.float64, copy=True)
+    count, steps = controls.shape[:2]
+    states = np.empty((count, steps + 1, STATE_SIZE))
+    states[:, 0] = x0
+    if config.model is RobotModel.DOUBLE_INTEGRATOR:
+        length = np.linalg.norm(controls, axis=-1, keepdims=True)
+        scale = np.minimum(1.0, config.max_accel / np.where(length > 0, length, 1.0))
+        controls *= scale
+        states = rollout(config.model, dt, x0, controls)
+        limit = config.max_speed if speed_limit is None else min(speed_limit, config.max_speed)
+        speeds = np.linalg.norm(states[:, 1:, 2:], axis=-1)
+        if np.max(speeds) <= limit:
+            return states, controls
+        # Project every planned velocity onto the speed disc; the projection is non-expansive
+        # and keeps the (inside) current velocity, so no acceleration grows.
+        velocities = states[:, :, 2:].copy()
+        velocities[:, 1:] *= np.minimum(1.0, limit / np.maximum(speeds, 1e-300))[..., None]
+        controls = np.diff(velocities, axis=1) / dt
+        return rollout(config.model, dt, x0, controls), controls
+    limit = config.max_speed if speed_limit is None else min(speed_limit, config.max_speed)
+    for k in range(steps):
+        speed = np.maximum(states[:, k, 3], 0.0)
+        controls[:, k, 0] = np.clip(
+            controls[:, k, 0],
+            -np.minimum(config.max_accel, speed / dt),
+            np.clip((limit - speed) / dt, 0.0, config.max_accel),
+        )
+        yaw_bound = np.minimum(config.max_yaw_rate, config.max_curvature * speed)
+        controls[:, k, 1] = np.clip(controls[:, k, 1], -yaw_bound, yaw_bound)
+        states[:, k + 1] = step(config.model, dt, states[:, k], controls[:, k])
+        states[:, k + 1, 3] = np.maximum(states[:, k + 1, 3], 0.0)
+    return states, controls
+
+
+def planned_speeds(config: MpcConfig, states: np.ndarray) -> np.ndarray:
+    """Speed at steps 1..N (M, N) [m/s]."""
+    if config.model is RobotModel.DOUBLE_INTEGRATOR:
+        return np.linalg.norm(states[:, 1:, 2:], axis=-1)
+    return np.abs(states[:, 1:, 3])
+
+
+def exact_caps(
+    g_solver: np.ndarray, g_need: np.ndarray, s_bound: float
+) -> tuple[np.ndarray, float] | None:
+    """Largest caps on the segment ``g_need -> max(g_solver, g_need)`` with ``s >= s_bound``.
+
+    Returns ``(g, s(g))`` with ``s(g) >= s_bound`` by the exact formula, or None when the
+    realised vector ``g_need`` itself violates the bound.
+    """
+    g_need = np.clip(g_need, edm.LOWER, edm.UPPER)
+    g_high = np.clip(np.maximum(g_solver, g_need), edm.LOWER, edm.UPPER)
+    s_need = float(edm.invisibility_unchecked(g_need))
+    if s_need < s_bound:
+        return None
+    s_high = float(edm.invisibility_unchecked(g_high))
+    if s_high >= s_bound:
+        return g_high, s_high
+    weighted = edm.WEIGHTED_MATRIX
+    a = weighted @ (g_need - edm.LOWER)
+    b = weighted @ (g_high - g_need)
+    radius = (1.0 - s_bound) * edm.INVISIBILITY_SCALE
+    bb, ab, aa = float(b @ b), float(a @ b), float(a @ a)
+    disc = max(ab * ab - bb * (aa - radius * radius), 0.0)
+    lam = min(1.0, max(0.0, (-ab + math.sqrt(disc)) / bb)) if bb > 0 else 0.0
+    for shrink in (1.0 - 1e-12, 1.0 - 1e-9, 1.0 - 1e-6, 1.0 - 1e-3, 0.0):
+        candidate = g_need + lam * shrink * (g_high - g_need)
+        s = float(edm.invisibility_unchecked(candidate))
+        if s >= s_bound:
+            return candidate, s
+    return g_need, s_need
+
+
+def _realised_caps(structure: QpStructure, scene: CycleScene, states: np.ndarray) -> np.ndarray:
+    """Caps the plan's behaviour needs, except ``pref_speed`` (left at its lower bound).
+
+    ``neighbor_dist``: the selection radius; ``radius``: its lower bound (the plan keeps at
+    least any smaller personal space); ``cohesion``: from the smallest planned robot spacing.
+    """
+    config = structure.config
+    g_need = edm.LOWER.copy()
+    g_need[0] = scene.selection_radius
+    if structure.pairs.shape[0] and config.robot_spread > 0.0:
+        first, second = structure.pairs[:, 0], structure.pairs[:, 1]
+        spacing = np.linalg.norm(states[first, 1:, :2] - states[second, 1:, :2], axis=-1)
+        needed = 1.0 - (float(np.min(spacing)) - config.robot_clearance) / config.robot_spread
+        g_need[3] = min(max(needed, edm.LOWER[3]), edm.UPPER[3])
+    return g_need
+
+
+def _speed_allowed(structure: QpStructure, scene: CycleScene, states: np.ndarray) -> float | None:
+    """Largest ``pref_speed`` with ``s >= s_bound`` given the plan's other realised caps.
+
+    None when even the slowest speed violates the bound (the check rejects the plan then).
+    """
+    g = _realised_caps(structure, scene, states)
+    if float(edm.invisibility_unchecked(g)) < scene.s_bound:
+        return None
+    top = g.copy()
+    top[2] = edm.UPPER[2]
+    result = exact_caps(top, g, scene.s_bound + 1e-12)
+    return None if result is None else float(result[0][2])
+
+
+def _clearances(
+    config: MpcConfig, scene: CycleScene, states: np.ndarray, steps: int
+) -> tuple[float, float, float]:
+    """Smallest pedestrian, robot and obstacle clearances over steps 1..steps [m].
+
+    Pedestrian clearance is centre distance minus ``robot_radius + pedestrian_radius``; robot
+    clearance minus ``2 robot_radius``; obstacle clearance minus ``robot_radius``.
+    """
+    positions = states[:, 1 : steps + 1, :2]  # (M, S, 2)
+    ped = math.inf
+    crowd = scene.crowd
+    if crowd.count:
+        offsets = positions[:, None] - crowd.means[None, :, :steps]
+        ped = float(np.sqrt(np.min(np.einsum("mpki,mpki->mpk", offsets, offsets))))
+        ped -= config.collision_distance
+    robot = math.inf
+    count = positions.shape[0]
+    if count > 1:
+        offsets = positions[:, None] - positions[None, :]
+        distance = np.sqrt(np.einsum("ijkd,ijkd->ijk", offsets, offsets))
+        upper = np.triu_indices(count, 1)
+        robot = float(np.min(distance[upper])) - 2.0 * config.robot_radius
+    obstacle = math.inf
+    if scene.edges.shape[0]:
+        _, distance = nearest_on_segments(positions.reshape(-1, 2), scene.edges)
+        obstacle = float(np.min(distance)) - config.robot_radius
+    return ped, robot, obstacle
+
+
+def finalize(structure: QpStructure, scene: CycleScene, solution: np.ndarray) -> CheckedPlan:
+    """Roll out, make the caps exact and check one solver solution (see module docs)."""
+    config = structure.config
+    controls = solution[structure.u_index]
+    g_solver = solution[structure.g_index]
+    states, controls = realised_rollout(config, scene.x0, controls)
+    slack_values = {
+        "pedestrian": float(np.max(solution[structure.sp_index], initial=0.0)),
+        "obstacle": float(np.max(solution[structure.so_index], initial=0.0)),
+        "robot": float(np.max(solution[structure.sr_index], initial=0.0)),
+    }
+    slack_values = {k: (v if v > _SLACK_TOLERANCE else 0.0) for k, v in slack_values.items()}
+    all_slack = np.maximum(solution[structure.slack_indices], 0.0)
+    slack_total = float(np.sum(all_slack[all_slack > _SLACK_TOLERANCE]))
+
+    def reject(reason: str, g: np.ndarray = g_solver, s: float = math.nan) -> CheckedPlan:
+        return CheckedPlan(
+            ok=False,
+            reason=reason,
+            states=states,
+            controls=controls,
+            g=g,
+            s=s,
+            slack=slack_values,
+            slack_total=slack_total,
+            min_clearance=math.nan,
+        )
+
+    if not (np.all(np.isfinite(states)) and np.all(np.isfinite(g_solver))):
+        return reject("non-finite plan")
+    # Speeds a hair above what the bound allows (solver tolerance) are projected down.
+    allowed = _speed_allowed(structure, scene, states)
+    if allowed is not None and float(np.max(planned_speeds(config, states))) > allowed:
+        states, controls = realised_rollout(config, scene.x0, controls, speed_limit=allowed)
+    speeds = planned_speeds(config, states)
+    top_speed = float(np.max(speeds))
+    if top_speed > config.max_speed * (1.0 + 1e-9):
+        return reject(f"planned speed {top_speed:.4f} m/s above the limit {config.max_speed} m/s")
+    if config.model is RobotModel.DOUBLE_INTEGRATOR:
+        accel = float(np.max(np.linalg.norm(controls, axis=-1)))
+        if accel > config.max_accel * (1.0 + 1e-9):
+            return reject(f"acceleration {accel:.4f} m/s^2 above {config.max_accel}")
+    else:
+        if float(np.max(np.abs(controls[..., 1]))) > config.max_yaw_rate * (1.0 + 1e-9):
+            return reject("yaw rate above the limit")
+        curvature_gap = np.abs(controls[..., 1]) - config.max_curvature * states[:, :-1, 3]
+        if float(np.max(curvature_gap)) > 1e-9:
+            return reject("yaw rate above max_curvature * speed (turning on the spot)")
+
+    # realised caps
+    g_need = _realised_caps(structure, scene, states)
+    g_need[2] = max(top_speed, edm.LOWER[2])
+    if g_need[2] > edm.UPPER[2] * (1.0 + 1e-12):
+        return reject(f"planned speed {top_speed:.4f} m/s beyond the study box's pref_speed")
+    caps = exact_caps(np.clip(g_solver, scene.g_lower, scene.g_upper), g_need, scene.s_bound)
+    if caps is None:
+        s_need = float(edm.invisibility_unchecked(np.clip(g_need, edm.LOWER, edm.UPPER)))
+        return reject(
+            f"realised behaviour has s = {s_need:.6f} < bound {scene.s_bound:.6f} "
+            f"(speed {top_speed:.4f} m/s)"
+        )
+    g, s = caps
+    if not s >= scene.s_bound - 1e-9:
+        return reject(f"s(g) = {s} below the bound {scene.s_bound}", g, s)
+
+    ped, robot, obstacle = _clearances(config, scene, states, config.check_steps)
+    if ped < 0.0:
+        return reject(
+            f"predicted pedestrian contact in the first steps (clearance {ped:.3f} m)", g, s
+        )
+    if robot < 0.0:
+        return reject(f"robot-robot contact in the first steps (clearance {robot:.3f} m)", g, s)
+    if obstacle < 0.0:
+        return reject(f"obstacle contact in the first steps (clearance {obstacle:.3f} m)", g, s)
+    return CheckedPlan(
+        ok=True,
+        reason="",
+        states=states,
+        controls=controls,
+        g=g,
+        s=s,
+        slack=slack_values,
+        slack_total=slack_total,
+        min_clearance=ped,
+    )

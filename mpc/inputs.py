@@ -1,0 +1,134 @@
+"""Validation of :meth:`mpc.Planner.plan` arguments at the boundary (shapes, finiteness, ranges)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc.errors import ProblemShapeError
+from mpc.types import MODES, RobotStates
+from prediction import PredictedCrowd
+
+__all__ = ["PlanInputs", "validate_inputs"]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlanInputs:
+    """Validated, normalised arguments of one planning call.
+
+    Attributes
+    ----------
+    paths : tuple of ndarray
+        Per robot a goal path (K_i, 2) [m]; a goal point is a path of one point.
+    zones : tuple of ndarray
+        Restricted-zone polygons (K, 2), K >= 3 [m].
+    obstacles : tuple of ndarray
+        Obstacle polygons (K >= 3, closed) or segment chains (K = 2) [m].
+    targets : tuple of ndarray
+        Surveillance targets: points (1, 2) or polygons (K, 2) [m].
+    """
+
+    robots: RobotStates
+    crowd: PredictedCrowd
+    paths: tuple[np.ndarray, ...]
+    s_min: float
+    mode: str
+    zones: tuple[np.ndarray, ...]
+    obstacles: tuple[np.ndarray, ...]
+    targets: tuple[np.ndarray, ...]
+
+
+def _points(name: str, value: object, min_rows: int) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ProblemShapeError(f"{name} must be a numeric (K, 2) array; got {value!r}") from error
+    if array.ndim == 1 and array.shape == (2,):
+        array = array[None, :]
+    if array.ndim != 2 or array.shape[1] != 2 or array.shape[0] < min_rows:
+        raise ProblemShapeError(
+            f"{name} must have shape (K, 2) with K >= {min_rows}; got {array.shape}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise ProblemShapeError(f"{name} must be finite; got NaN or inf")
+    array.setflags(write=False)
+    return array
+
+
+def _goal_paths(goals: object, robots: RobotStates) -> tuple[np.ndarray, ...]:
+    count = robots.count
+    if goals is None:
+        return tuple(robots.positions[i : i + 1].copy() for i in range(count))
+    if isinstance(goals, np.ndarray) or (
+        isinstance(goals, Sequence) and len(goals) > 0 and all(np.ndim(item) == 1 for item in goals)
+    ):
+        array = np.array(goals, dtype=np.float64)
+        if array.shape != (count, 2):
+            raise ProblemShapeError(
+                f"goals must be an ({count}, 2) array of goal points or {count} waypoint "
+                f"arrays (K_i, 2); got an array of shape {array.shape}"
+            )
+        if not np.all(np.isfinite(array)):
+            raise ProblemShapeError("goals must be finite; got NaN or inf")
+        return tuple(array[i : i + 1].copy() for i in range(count))
+    if not isinstance(goals, Sequence) or len(goals) != count:
+        got = len(goals) if isinstance(goals, Sequence) else type(goals).__name__
+        raise ProblemShapeError(
+            f"goals must give one goal or waypoint path per robot ({count}); got {got}"
+        )
+    return tuple(_points(f"goals[{i}]", path, 1) for i, path in enumerate(goals))
+
+
+def _polygons(name: str, value: object, min_rows: int) -> tuple[np.ndarray, ...]:
+    if value is None:
+        return ()
+    if isinstance(value, np.ndarray) and value.ndim == 2:
+        value = (value,)
+    if not isinstance(value, (Sequence, np.ndarray)):
+        raise ProblemShapeError(
+            f"{name} must be a sequence of (K, 2) arrays; got {type(value).__name__}"
+        )
+    return tuple(_points(f"{name}[{i}]", item, min_rows) for i, item in enumerate(value))
+
+
+def validate_inputs(
+    robots: RobotStates,
+    crowd: PredictedCrowd,
+    goals: object,
+    *,
+    s_min: float,
+    mode: str,
+    zones: object,
+    obstacles: object,
+    targets: object,
+) -> PlanInputs:
+    """Check every argument of :meth:`mpc.Planner.plan`; raise :class:`ProblemShapeError` if bad."""
+    if not isinstance(robots, RobotStates):
+        raise ProblemShapeError(f"robots must be mpc.RobotStates; got {type(robots).__name__}")
+    if not isinstance(crowd, PredictedCrowd):
+        raise ProblemShapeError(
+            f"crowd must be prediction.PredictedCrowd; got {type(crowd).__name__}"
+        )
+    if isinstance(s_min, bool) or not isinstance(s_min, (int, float, np.floating, np.integer)):
+        raise ProblemShapeError(f"s_min must be a number in [0, 1]; got {s_min!r}")
+    s_min = float(s_min)
+    if not (math.isfinite(s_min) and 0.0 <= s_min <= 1.0):
+        raise ProblemShapeError(f"s_min must lie in [0, 1]; got {s_min}")
+    if mode not in MODES:
+        raise ProblemShapeError(f"mode must be one of {list(MODES)}; got {mode!r}")
+    zones_ = _polygons("zones", zones, 3)
+    if mode == "intervention" and not zones_:
+        raise ProblemShapeError("mode='intervention' needs at least one zone polygon in zones")
+    return PlanInputs(
+        robots=robots,
+        crowd=crowd,
+        paths=_goal_paths(goals, robots),
+        s_min=s_min,
+        mode=mode,
+        zones=zones_,
+        obstacles=_polygons("obstacles", obstacles, 2),
+        targets=_polygons("targets", targets, 1),
+    )

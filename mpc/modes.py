@@ -1,0 +1,196 @@
+r"""Modes: what the robots aim for and which invisibility bound they plan with.
+
+* ``transit``: the caller's goals, bound ``s_min``.
+* ``surveillance``: keep targets in view (given points / regions, otherwise the densest
+  pedestrian groups now), one target per robot by optimal assignment (targets are shared
+  when there are fewer than robots), each robot heading to a stand-off viewpoint at
+  ``view_distance`` from its target; the bound is raised to ``max(s_min, surveillance_s_min)``
+  so the team stays near-invisible (s near 1 is most invisible).
+* ``intervention`` (seed Section V): a pedestrian whose predicted mean enters a restricted zone
+  within the horizon is a threat, with time to intrusion ``t`` (first predicted step inside).
+  The most urgent threats get one robot each (optimal assignment by distance); the robot's
+  goal is the intercept point on the pedestrian's predicted path ``intercept_offset`` before
+  the zone boundary. Urgency ``u = clip(1 - t_min / urgency_time_s, 0, 1)`` lowers the bound
+  from ``s_high = max(s_min, intervention_s_high)`` toward ``s_min``:
+  ``s_bound = s_high - u (s_high - s_min)``, and pulls the preferred caps toward the most
+  entitative caps allowed (``edm.caps_for(s_bound, weights=ones)``), so the team looks more
+  like a group, and so more deterring, the closer the intrusion. Robots without a threat keep
+  their own goals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+import edm
+from mpc.geometry import points_in_polygon, polygon_edges
+from mpc.inputs import PlanInputs
+from mpc.problem import CrowdSamples
+from mpc.types import MpcConfig
+
+__all__ = ["ModeDecision", "decide_mode", "densest_groups", "intrusion_threats"]
+
+_GROUP_RADIUS = 2.5  # [m] neighbourhood used to find dense pedestrian groups
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ModeDecision:
+    """Goals and bound chosen by a mode.
+
+    Attributes
+    ----------
+    paths : tuple of ndarray
+        Goal path per robot (K_i, 2) [m].
+    s_bound : float
+        Invisibility bound to enforce (>= s_min).
+    g_nominal : ndarray, shape (4,)
+        Preferred caps.
+    targets : ndarray, shape (T, 2)
+        Surveillance targets or intercept points used (empty in transit).
+    urgency : float
+        Intervention urgency in [0, 1] (0 elsewhere).
+    """
+
+    paths: tuple[np.ndarray, ...]
+    s_bound: float
+    g_nominal: np.ndarray
+    targets: np.ndarray
+    urgency: float = 0.0
+
+
+def densest_groups(positions: np.ndarray, count: int, radius: float = _GROUP_RADIUS) -> np.ndarray:
+    """Centres (<= count, 2) of the densest pedestrian groups, greedily, densest first."""
+    if positions.shape[0] == 0 or count <= 0:
+        return np.zeros((0, 2))
+    offsets = positions[:, None] - positions[None, :]
+    near = np.einsum("pqi,pqi->pq", offsets, offsets) <= radius**2
+    remaining = np.ones(positions.shape[0], dtype=bool)
+    centres = []
+    while remaining.any() and len(centres) < count:
+        density = (near & remaining[None, :]).sum(axis=1) * remaining
+        best = int(np.argmax(density))
+        members = near[best] & remaining
+        centres.append(positions[members].mean(axis=0))
+        remaining &= ~near[best]
+    return np.array(centres)
+
+
+def _viewpoints(robots: np.ndarray, targets: np.ndarray, reach: np.ndarray, view: float) -> list:
+    """Assign robots to targets (shared if fewer targets) and return each robot's viewpoint."""
+    count = robots.shape[0]
+    repeats = int(np.ceil(count / targets.shape[0]))
+    slots = np.repeat(np.arange(targets.shape[0]), repeats)
+    cost = np.linalg.norm(robots[:, None] - targets[slots][None], axis=-1)
+    rows, cols = linear_sum_assignment(cost)
+    assigned = np.empty(count, dtype=np.int64)
+    assigned[rows] = slots[cols]
+    goals = []
+    for i in range(count):
+        t = assigned[i]
+        sharing = np.flatnonzero(assigned == t)
+        rank = int(np.searchsorted(sharing, i))
+        offset = robots[i] - targets[t]
+        base = np.arctan2(offset[1], offset[0]) if np.linalg.norm(offset) > 1e-9 else 0.0
+        spread = np.deg2rad(45.0) * (rank - (len(sharing) - 1) / 2.0) if len(sharing) > 1 else 0.0
+        distance = view + reach[t]
+        angle = base + spread
+        goals.append((targets[t] + distance * np.array([np.cos(angle), np.sin(angle)]))[None, :])
+    return goals
+
+
+def intrusion_threats(
+    crowd: CrowdSamples, zones: tuple[np.ndarray, ...], dt: float, offset: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pedestrians predicted to enter a zone: intercept points (T, 2) and times (T,) [s].
+
+    Sorted by time to intrusion (0 for a pedestrian already inside).
+    """
+    points, times = [], []
+    if crowd.count == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    track = np.concatenate([crowd.now[:, None], crowd.means], axis=1)  # (P, N + 1, 2)
+    for zone in zones:
+        inside = points_in_polygon(track, zone)  # (P, N + 1)
+        entering = inside.any(axis=1)
+        for p in np.flatnonzero(entering):
+            first = int(np.argmax(inside[p]))
+            if first == 0:
+                points.append(track[p, 0])
+                times.append(0.0)
+                continue
+            before, after = track[p, first - 1], track[p, first]
+            crossing = _segment_crossing(before, after, zone)
+            direction = after - before
+            length = np.linalg.norm(direction)
+            unit = direction / length if length > 1e-9 else np.zeros(2)
+            fraction = np.linalg.norm(crossing - before) / length if length > 1e-9 else 0.0
+            points.append(crossing - offset * unit)
+            times.append((first - 1 + fraction) * dt)
+    if not points:
+        return np.zeros((0, 2)), np.zeros(0)
+    order = np.argsort(times, kind="stable")
+    return np.array(points)[order], np.array(times)[order]
+
+
+def _segment_crossing(start: np.ndarray, end: np.ndarray, zone: np.ndarray) -> np.ndarray:
+    """First point where the segment start->end crosses the zone boundary."""
+    edges = polygon_edges(zone)
+    d = end - start
+    e = edges[:, 1] - edges[:, 0]
+    denominator = d[0] * e[:, 1] - d[1] * e[:, 0]
+    w = edges[:, 0] - start
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / denominator
+        s = (w[:, 0] * d[1] - w[:, 1] * d[0]) / denominator
+    hit = (np.abs(denominator) > 1e-12) & (t >= 0) & (t <= 1) & (s >= 0) & (s <= 1)
+    if not hit.any():
+        return end
+    return start + float(np.min(t[hit])) * d
+
+
+def decide_mode(config: MpcConfig, inputs: PlanInputs, crowd: CrowdSamples) -> ModeDecision:
+    """Goals, bound and preferred caps for ``inputs.mode``."""
+    nominal = config.nominal_caps.as_array()
+    robots = inputs.robots.positions
+    if inputs.mode == "transit":
+        return ModeDecision(
+            paths=inputs.paths, s_bound=inputs.s_min, g_nominal=nominal, targets=np.zeros((0, 2))
+        )
+    if inputs.mode == "surveillance":
+        s_bound = max(inputs.s_min, config.surveillance_s_min)
+        nominal = np.minimum(nominal, edm.caps_for(s_bound).as_array())
+        if inputs.targets:
+            targets = np.array([t.mean(axis=0) for t in inputs.targets])
+            reach = np.array(
+                [np.max(np.linalg.norm(t - t.mean(axis=0), axis=1)) for t in inputs.targets]
+            )
+        else:
+            targets = densest_groups(crowd.now, robots.shape[0])
+            reach = np.zeros(targets.shape[0])
+        if targets.shape[0] == 0:
+            return ModeDecision(
+                paths=inputs.paths, s_bound=s_bound, g_nominal=nominal, targets=targets
+            )
+        goals = _viewpoints(robots, targets, reach, config.view_distance)
+        return ModeDecision(paths=tuple(goals), s_bound=s_bound, g_nominal=nominal, targets=targets)
+    # intervention
+    s_high = max(inputs.s_min, config.intervention_s_high)
+    points, times = intrusion_threats(crowd, inputs.zones, config.dt, config.intercept_offset)
+    if points.shape[0] == 0:
+        return ModeDecision(paths=inputs.paths, s_bound=s_high, g_nominal=nominal, targets=points)
+    urgency = float(np.clip(1.0 - times[0] / config.urgency_time_s, 0.0, 1.0))
+    s_bound = s_high - urgency * (s_high - inputs.s_min)
+    entitative = edm.caps_for(s_bound, weights=np.ones(4)).as_array()
+    g_nominal = (1.0 - urgency) * nominal + urgency * entitative
+    threats = points[: robots.shape[0]]
+    cost = np.linalg.norm(robots[:, None] - threats[None], axis=-1)
+    rows, cols = linear_sum_assignment(cost)
+    paths = list(inputs.paths)
+    for i, t in zip(rows, cols, strict=True):
+        paths[i] = threats[t][None, :]
+    return ModeDecision(
+        paths=tuple(paths), s_bound=s_bound, g_nominal=g_nominal, targets=threats, urgency=urgency
+    )

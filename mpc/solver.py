@@ -1,0 +1,252 @@
+"""QP backends behind one interface, and the one place where solver statuses are normalised.
+
+* :class:`OsqpBackend` keeps one ``osqp.OSQP`` set up for the lifetime of the structure and
+  only calls ``update(q, l, u, Ax)`` and ``warm_start`` per cycle. It hands OSQP private copies
+  of the matrices (osqp-python 1.1.3 ``update(Ax=...)`` overwrites ``.data`` of the matrix given
+  to ``setup``).
+* :class:`QpsolversBackend` routes the same problem through qpsolvers (daqp, piqp, proxqp,
+  clarabel, highs, osqp): a fresh solve per cycle with the previous solution as initial guess.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from mpc.errors import SolverSetupError
+from mpc.structure import QpStructure
+
+__all__ = ["OsqpBackend", "QpsolversBackend", "SolveResult", "SolveStatus", "make_backend"]
+
+_COLD_ITERATION_FACTOR = 8  # iteration budget of a solve without dual warm start, x max_iter
+
+
+class SolveStatus(enum.Enum):
+    """Backend-independent outcome of one QP solve."""
+
+    SOLVED = "solved"
+    INACCURATE = "inaccurate"
+    MAX_ITER = "max_iter"
+    TIME_LIMIT = "time_limit"
+    INFEASIBLE = "infeasible"
+    ERROR = "error"
+
+
+@dataclass(frozen=True, slots=True)
+class SolveResult:
+    """Primal/dual solution (copies) and solver statistics."""
+
+    status: SolveStatus
+    x: np.ndarray | None
+    y: np.ndarray | None
+    iterations: int
+    solve_ms: float
+    detail: str
+    primal_residual: float = float("nan")
+
+
+def _osqp_status(value: int) -> SolveStatus:
+    import osqp
+
+    codes = osqp.SolverStatus
+    table = {
+        codes.OSQP_SOLVED: SolveStatus.SOLVED,
+        codes.OSQP_SOLVED_INACCURATE: SolveStatus.INACCURATE,
+        codes.OSQP_MAX_ITER_REACHED: SolveStatus.MAX_ITER,
+        codes.OSQP_TIME_LIMIT_REACHED: SolveStatus.TIME_LIMIT,
+        codes.OSQP_PRIMAL_INFEASIBLE: SolveStatus.INFEASIBLE,
+        codes.OSQP_PRIMAL_INFEASIBLE_INACCURATE: SolveStatus.INFEASIBLE,
+    }
+    return table.get(value, SolveStatus.ERROR)
+
+
+class OsqpBackend:
+    """OSQP set up once (on the first solve), then updated each cycle."""
+
+    name = "osqp"
+
+    def __init__(self, structure: QpStructure) -> None:
+        self.structure = structure
+        self.config = structure.config
+        self._solver = None
+        self._cold = False
+        self.setups = 0
+        self.loaded: dict[str, np.ndarray] = {}
+
+    def settings(self) -> dict[str, object]:
+        """OSQP settings derived from the config."""
+        config = self.config
+        return {
+            "eps_abs": config.tolerance,
+            "eps_rel": config.tolerance,
+            "eps_prim_inf": 1e-5,
+            "eps_dual_inf": 1e-5,
+            "max_iter": config.max_iter,
+            "polishing": config.polish,
+            "polish_refine_iter": 5,
+            "time_limit": config.time_limit_s if config.time_limit_s > 0 else 1e10,
+            "warm_starting": True,
+            "verbose": False,
+            "check_termination": 5,
+            "check_dualgap": False,
+        }
+
+    def solve(
+        self,
+        q: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        a_data: np.ndarray,
+        x_guess: np.ndarray,
+        y_guess: np.ndarray | None,
+    ) -> SolveResult:
+        """Load the numbers (set up the first time, update afterwards) and solve."""
+        import osqp
+
+        start = time.perf_counter()
+        structure = self.structure
+        try:
+            if self._solver is None:
+                solver = osqp.OSQP()
+                solver.setup(
+                    structure.P.copy(),
+                    q.copy(),
+                    structure.a_matrix(a_data),
+                    lower.copy(),
+                    upper.copy(),
+                    **self.settings(),
+                )
+                self._solver = solver
+                self._cold = False
+                self.setups += 1
+            else:
+                self._solver.update(q=q.copy(), l=lower.copy(), u=upper.copy(), Ax=a_data.copy())
+            self.loaded = {"q": q.copy(), "l": lower.copy(), "u": upper.copy(), "Ax": a_data.copy()}
+            cold = y_guess is None
+            if cold != self._cold:
+                # a cold start (no duals to shift) gets a larger iteration budget
+                budget = self.config.max_iter * (_COLD_ITERATION_FACTOR if cold else 1)
+                self._solver.update_settings(max_iter=budget)
+                self._cold = cold
+            self._solver.warm_start(x=x_guess, y=np.zeros(structure.m) if cold else y_guess)
+            result = self._solver.solve(raise_error=False)
+        except Exception as error:  # noqa: BLE001 - numerical trouble must become a status
+            self._solver = None
+            return SolveResult(
+                SolveStatus.ERROR, None, None, 0, (time.perf_counter() - start) * 1e3, repr(error)
+            )
+        status = _osqp_status(result.info.status_val)
+        elapsed = (time.perf_counter() - start) * 1e3
+        x = np.array(result.x, dtype=np.float64, copy=True)
+        y = np.array(result.y, dtype=np.float64, copy=True)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            return SolveResult(
+                SolveStatus.ERROR, None, None, int(result.info.iter), elapsed, "non-finite solution"
+            )
+        return SolveResult(
+            status,
+            x,
+            y,
+            int(result.info.iter),
+            elapsed,
+            str(result.info.status),
+            float(result.info.prim_res),
+        )
+
+
+def _qpsolvers_name(solver: str) -> str:
+    return "osqp" if solver == "qpsolvers-osqp" else solver
+
+
+class QpsolversBackend:
+    """The same QP through qpsolvers (no persistent solver; initial guess from the last cycle)."""
+
+    def __init__(self, structure: QpStructure, solver: str) -> None:
+        import qpsolvers
+
+        self.structure = structure
+        self.solver = _qpsolvers_name(solver)
+        self.name = solver
+        if self.solver not in qpsolvers.available_solvers:
+            raise SolverSetupError(
+                f"MpcConfig.solver={solver!r} needs qpsolvers backend {self.solver!r}, which is "
+                f"not installed; installed: {sorted(qpsolvers.available_solvers)}"
+            )
+        upper_triangle = structure.P
+        self._p_full = (
+            upper_triangle + upper_triangle.T - sp.diags(upper_triangle.diagonal())
+        ).tocsc()
+        self.setups = 0
+        self.loaded: dict[str, np.ndarray] = {}
+
+    def _settings(self) -> dict[str, object]:
+        tolerance = self.structure.config.tolerance
+        if self.solver == "osqp":
+            return {"eps_abs": tolerance, "eps_rel": tolerance, "polishing": True, "verbose": False}
+        if self.solver == "piqp":
+            return {"eps_abs": tolerance, "eps_rel": tolerance}
+        if self.solver == "proxqp":
+            return {"eps_abs": tolerance, "eps_rel": 0.0}
+        return {}
+
+    def solve(
+        self,
+        q: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        a_data: np.ndarray,
+        x_guess: np.ndarray,
+        y_guess: np.ndarray | None,
+    ) -> SolveResult:
+        """Split ``l <= A z <= u`` into equalities and one-sided inequalities and solve."""
+        import qpsolvers
+
+        start = time.perf_counter()
+        self.loaded = {"q": q.copy(), "l": lower.copy(), "u": upper.copy(), "Ax": a_data.copy()}
+        matrix = self.structure.a_matrix(a_data).tocsr()
+        nonzero_row = np.diff(matrix.indptr) > 0
+        row_has_value = np.zeros(matrix.shape[0], dtype=bool)
+        row_has_value[np.unique(matrix.nonzero()[0])] = True
+        nonzero_row &= row_has_value
+        equal = nonzero_row & np.isfinite(lower) & np.isfinite(upper) & (lower == upper)
+        has_upper = nonzero_row & ~equal & np.isfinite(upper)
+        has_lower = nonzero_row & ~equal & np.isfinite(lower)
+        g_matrix = sp.vstack([matrix[has_upper], -matrix[has_lower]]).tocsc()
+        h = np.concatenate([upper[has_upper], -lower[has_lower]])
+        problem = qpsolvers.Problem(
+            self._p_full, q, g_matrix, h, matrix[equal].tocsc(), lower[equal]
+        )
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                solution = qpsolvers.solve_problem(
+                    problem, solver=self.solver, initvals=x_guess, **self._settings()
+                )
+        except Exception as error:  # noqa: BLE001 - numerical trouble must become a status
+            return SolveResult(
+                SolveStatus.ERROR, None, None, 0, (time.perf_counter() - start) * 1e3, repr(error)
+            )
+        elapsed = (time.perf_counter() - start) * 1e3
+        x = None if solution.x is None else np.array(solution.x, dtype=np.float64, copy=True)
+        if not solution.found or x is None or not np.all(np.isfinite(x)):
+            return SolveResult(SolveStatus.ERROR, None, None, 0, elapsed, "qpsolvers: not found")
+        extras = solution.extras if isinstance(solution.extras, dict) else {}
+        iterations = extras.get("iter", extras.get("iterations", 0))
+        try:
+            iterations = int(iterations)
+        except (TypeError, ValueError):
+            iterations = 0
+        return SolveResult(SolveStatus.SOLVED, x, None, iterations, elapsed, "found")
+
+
+def make_backend(structure: QpStructure) -> OsqpBackend | QpsolversBackend:
+    """The backend named by ``structure.config.solver`` (``"ipopt"`` is handled elsewhere)."""
+    solver = structure.config.solver
+    if solver == "osqp":
+        return OsqpBackend(structure)
+    return QpsolversBackend(structure, solver)

@@ -1,0 +1,773 @@
+"""Value types of the planner: configuration, robot states, plans and warm starts.
+
+Every array is float64 with a documented shape; positions and velocities are in the world
+frame [m], [m/s]; headings are counter-clockwise from the world x axis [rad]; times in [s].
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+import edm
+from edm import GroupParams
+from mpc.errors import ConfigError, ProblemShapeError
+
+__all__ = [
+    "MODES",
+    "QP_SOLVERS",
+    "SLACK_KINDS",
+    "MpcConfig",
+    "MpcWeights",
+    "Plan",
+    "PlanStatus",
+    "PlanTimings",
+    "RobotModel",
+    "RobotStates",
+    "WarmStart",
+    "braking_plan",
+    "shift_controls",
+]
+
+#: Solver names accepted by :attr:`MpcConfig.solver` besides ``"osqp"`` and ``"ipopt"``
+#: (routed through qpsolvers; only the installed ones work).
+QP_SOLVERS: tuple[str, ...] = ("daqp", "piqp", "proxqp", "clarabel", "highs", "qpsolvers-osqp")
+#: Kinds of softened constraints, the keys of :attr:`Plan.slack`.
+SLACK_KINDS: tuple[str, ...] = ("pedestrian", "robot", "obstacle")
+#: Planning modes accepted by :meth:`mpc.Planner.plan`.
+MODES: tuple[str, ...] = ("transit", "surveillance", "intervention")
+
+
+class RobotModel(enum.Enum):
+    """Robot dynamics used by the planner."""
+
+    #: Holonomic double integrator: state (x, y, vx, vy), control world acceleration (ax, ay).
+    DOUBLE_INTEGRATOR = "double_integrator"
+    #: Unicycle / differential drive: state (x, y, heading, forward speed), control
+    #: (forward acceleration, yaw rate), with ``|yaw rate| <= max_curvature * speed`` so it
+    #: cannot turn on the spot, and no reversing.
+    UNICYCLE = "unicycle"
+
+
+class PlanStatus(enum.Enum):
+    """Outcome of one planning cycle. Every ``FALLBACK_*`` plan is a braking plan."""
+
+    OPTIMAL = "optimal"
+    #: Solved and checked, but inexact (solver inaccurate/iteration or time cap) or slack used.
+    SUBOPTIMAL = "suboptimal"
+    FALLBACK_INFEASIBLE = "fallback_infeasible"
+    FALLBACK_SOLVER_ERROR = "fallback_solver_error"
+    FALLBACK_CHECK_FAILED = "fallback_check_failed"
+    FALLBACK_DEADLINE = "fallback_deadline"
+    #: Used by the service when its inputs are too old to plan on.
+    FALLBACK_STALE_INPUT = "fallback_stale_input"
+
+    @property
+    def is_fallback(self) -> bool:
+        """True for the braking plans (every ``FALLBACK_*`` status)."""
+        return self.name.startswith("FALLBACK_")
+
+
+def _positive(name: str, value: float, *, allow_zero: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ConfigError(f"{name} must be a number; got {value!r}")
+    value = float(value)
+    ok = math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)
+    if not ok:
+        raise ConfigError(f"{name} must be {'>= 0' if allow_zero else '> 0'}; got {value}")
+    return value
+
+
+def _integer(name: str, value: int, low: int, high: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(f"{name} must be an integer; got {value!r}")
+    if value < low or (high is not None and value > high):
+        bound = f">= {low}" if high is None else f"in [{low}, {high}]"
+        raise ConfigError(f"{name} must be {bound}; got {value}")
+    return int(value)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MpcWeights:
+    """Cost weights of the per-cycle problem (all >= 0, dimensionless multipliers).
+
+    Attributes
+    ----------
+    tracking : float
+        Per step, on ``||p_k - r_k||^2`` with ``r_k`` the reference point that advances along
+        the goal path [1/m^2].
+    terminal : float
+        On ``||p_N - r_N||^2`` at the end of the horizon.
+    velocity : float
+        Per step, on ``||v_k - v_ref_k||^2`` (reference velocity along the path).
+    effort : float
+        Per step, on the squared control (acceleration; unicycle also yaw rate).
+    smoothness : float
+        Per step, on the squared control change (the first against the last applied control).
+    caps : float
+        On the normalised distance of the caps ``g`` from the nominal caps.
+    slack : float
+        Exact L1 penalty per metre of softened-constraint violation; must exceed the
+        constraints' multipliers for exactness (large).
+    """
+
+    tracking: float = 1.0
+    terminal: float = 4.0
+    velocity: float = 0.2
+    effort: float = 0.05
+    smoothness: float = 0.2
+    caps: float = 0.5
+    slack: float = 1000.0
+
+    def __post_init__(self) -> None:
+        for name in ("tracking", "terminal", "velocity", "effort", "smoothness", "caps"):
+            object.__setattr__(
+                self, name, _positive(f"MpcWeights.{name}", getattr(self, name), allow_zero=True)
+            )
+        object.__setattr__(self, "slack", _positive("MpcWeights.slack", self.slack))
+        if self.effort + self.smoothness <= 0.0:
+            raise ConfigError("MpcWeights.effort + smoothness must be > 0 (strictly convex QP)")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MpcConfig:
+    """Configuration of :class:`mpc.Planner`, validated once at construction.
+
+    Attributes
+    ----------
+    model : RobotModel
+        Robot dynamics.
+    horizon : int
+        Number of steps N (>= 2).
+    dt : float
+        Step length [s].
+    robot_radius, pedestrian_radius : float
+        Body radii [m].
+    safety_margin : float
+        Extra clearance on every collision constraint [m].
+    max_speed : float
+        The robots' own speed limit [m/s]; the cap ``pref_speed`` bounds speed further.
+    max_accel : float
+        Acceleration limit [m/s^2] (double integrator: norm, by an inscribed polygon;
+        unicycle: forward acceleration).
+    max_yaw_rate : float
+        Turn-rate limit [rad/s] (unicycle; the double integrator's heading is not planned).
+    max_curvature : float
+        Unicycle only: ``|yaw rate| <= max_curvature * forward speed`` [1/m].
+    max_pedestrian_slots : int
+        K: pedestrian constraints per robot and step (nearest within ``neighbor_dist``).
+    max_obstacle_slots : int
+        Obstacle edges constrained per robot and step (0 disables obstacles).
+    obstacle_range : float
+        Edges farther than this from the linearisation point are ignored [m].
+    chance_confidence : float
+        Probability in [0.5, 1) that each pedestrian half-plane holds under the Gaussian
+        prediction; the margin is ``z * sqrt(n^T Sigma n)``.
+    robot_spread : float
+        Robot-robot distance grows by ``robot_spread * (1 - cohesion)`` above
+        ``2 robot_radius + safety_margin`` [m].
+    polygon_sides : int
+        Sides of the inscribed polygons of the speed and acceleration discs (even, >= 4).
+    weights : MpcWeights
+        Cost weights.
+    nominal_caps : GroupParams
+        Preferred caps g (the cost pulls g toward them).
+    sqp_iterations : int
+        Linearisation iterations per cycle (1 or 2 in real time).
+    solver : str
+        ``"osqp"`` (set up once, warm-started updates), a qpsolvers backend from
+        :data:`QP_SOLVERS`, or ``"ipopt"`` (the nonlinear reference, slow).
+    tolerance : float
+        Absolute and relative termination tolerance of the QP solver.
+    max_iter : int
+        Iteration cap of the QP solver.
+    polish : bool
+        OSQP solution polishing (more exact active constraints).
+    constraint_margin : float
+        Hard speed rows are tightened by this much [m/s] so that solver tolerance never
+        breaks the published speed cap.
+    time_limit_s : float
+        Deadline of the solve [s] (0 disables); a late solve is a fallback.
+    check_steps : int
+        Number of first steps whose clearance to predicted pedestrians is checked.
+    heading_trust : float
+        Unicycle only: trust region of the heading about the linearisation point [rad].
+    surveillance_s_min : float
+        Surveillance mode raises the bound to at least this.
+    view_distance : float
+        Surveillance stand-off distance from a target [m].
+    intervention_s_high : float
+        Intervention mode's bound when no intrusion is imminent; it falls toward ``s_min``
+        as the predicted time to intrusion falls below ``urgency_time_s``.
+    urgency_time_s : float
+        Predicted time to intrusion at which urgency starts to rise [s].
+    intercept_offset : float
+        Intercept positions lie this far outside the zone along the intruder's path [m].
+    """
+
+    model: RobotModel = RobotModel.DOUBLE_INTEGRATOR
+    horizon: int = 20
+    dt: float = 0.2
+    robot_radius: float = 0.3
+    pedestrian_radius: float = 0.3
+    safety_margin: float = 0.1
+    max_speed: float = 1.5
+    max_accel: float = 1.5
+    max_yaw_rate: float = 1.5
+    max_curvature: float = 2.0
+    max_pedestrian_slots: int = 8
+    max_obstacle_slots: int = 2
+    obstacle_range: float = 5.0
+    chance_confidence: float = 0.9
+    robot_spread: float = 1.0
+    polygon_sides: int = 8
+    weights: MpcWeights = field(default_factory=MpcWeights)
+    nominal_caps: GroupParams = field(default_factory=GroupParams)
+    sqp_iterations: int = 1
+    solver: str = "osqp"
+    tolerance: float = 2e-3
+    max_iter: int = 250
+    polish: bool = False
+    constraint_margin: float = 2e-3
+    time_limit_s: float = 0.02
+    check_steps: int = 3
+    heading_trust: float = 0.8
+    surveillance_s_min: float = 0.9
+    view_distance: float = 3.0
+    intervention_s_high: float = 0.9
+    urgency_time_s: float = 4.0
+    intercept_offset: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, RobotModel):
+            try:
+                object.__setattr__(self, "model", RobotModel(self.model))
+            except ValueError:
+                names = [m.value for m in RobotModel]
+                raise ConfigError(
+                    f"MpcConfig.model must be one of {names}; got {self.model!r}"
+                ) from None
+        object.__setattr__(self, "horizon", _integer("MpcConfig.horizon", self.horizon, 2, 200))
+        for name in (
+            "dt",
+            "robot_radius",
+            "max_speed",
+            "max_accel",
+            "max_yaw_rate",
+            "max_curvature",
+            "obstacle_range",
+            "view_distance",
+            "urgency_time_s",
+            "heading_trust",
+        ):
+            object.__setattr__(self, name, _positive(f"MpcConfig.{name}", getattr(self, name)))
+        for name in (
+            "pedestrian_radius",
+            "safety_margin",
+            "robot_spread",
+            "constraint_margin",
+            "time_limit_s",
+            "intercept_offset",
+        ):
+            value = _positive(f"MpcConfig.{name}", getattr(self, name), allow_zero=True)
+            object.__setattr__(self, name, value)
+        object.__setattr__(
+            self,
+            "max_pedestrian_slots",
+            _integer("MpcConfig.max_pedestrian_slots", self.max_pedestrian_slots, 1, 64),
+        )
+        object.__setattr__(
+            self,
+            "max_obstacle_slots",
+            _integer("MpcConfig.max_obstacle_slots", self.max_obstacle_slots, 0, 32),
+        )
+        sides = _integer("MpcConfig.polygon_sides", self.polygon_sides, 4, 64)
+        if sides % 2:
+            raise ConfigError(f"MpcConfig.polygon_sides must be even; got {sides}")
+        object.__setattr__(self, "polygon_sides", sides)
+        confidence = float(self.chance_confidence)
+        if not (0.5 <= confidence < 1.0):
+            raise ConfigError(
+                f"MpcConfig.chance_confidence must lie in [0.5, 1); got {self.chance_confidence}"
+            )
+        object.__setattr__(self, "chance_confidence", confidence)
+        if not isinstance(self.weights, MpcWeights):
+            raise ConfigError(f"MpcConfig.weights must be MpcWeights; got {self.weights!r}")
+        if not isinstance(self.nominal_caps, GroupParams):
+            raise ConfigError(
+                f"MpcConfig.nominal_caps must be edm.GroupParams; got {self.nominal_caps!r}"
+            )
+        object.__setattr__(
+            self, "sqp_iterations", _integer("MpcConfig.sqp_iterations", self.sqp_iterations, 1, 20)
+        )
+        allowed = ("osqp", "ipopt", *QP_SOLVERS)
+        if self.solver not in allowed:
+            raise ConfigError(
+                f"MpcConfig.solver must be one of {list(allowed)}; got {self.solver!r}"
+            )
+        tolerance = _positive("MpcConfig.tolerance", self.tolerance)
+        if tolerance > 1e-2:
+            raise ConfigError(f"MpcConfig.tolerance must be <= 1e-2; got {tolerance}")
+        object.__setattr__(self, "tolerance", tolerance)
+        object.__setattr__(self, "max_iter", _integer("MpcConfig.max_iter", self.max_iter, 10))
+        object.__setattr__(self, "polish", bool(self.polish))
+        object.__setattr__(
+            self,
+            "check_steps",
+            _integer("MpcConfig.check_steps", self.check_steps, 1, self.horizon),
+        )
+        for name in ("surveillance_s_min", "intervention_s_high"):
+            value = float(getattr(self, name))
+            if not (0.0 <= value <= 1.0):
+                raise ConfigError(f"MpcConfig.{name} must lie in [0, 1]; got {value}")
+            object.__setattr__(self, name, value)
+
+    @property
+    def collision_distance(self) -> float:
+        """Centre distance below which a robot touches a pedestrian [m]."""
+        return self.robot_radius + self.pedestrian_radius
+
+    @property
+    def pedestrian_clearance(self) -> float:
+        """Centre distance every pedestrian half-plane keeps before chance and cap margins [m]."""
+        return self.robot_radius + self.pedestrian_radius + self.safety_margin
+
+    @property
+    def robot_clearance(self) -> float:
+        """Robot-robot centre distance at full cohesion [m]."""
+        return 2.0 * self.robot_radius + self.safety_margin
+
+    @property
+    def speed_limit_cap(self) -> float:
+        """Largest useful ``pref_speed`` cap: the robots' own limit, kept inside the study box."""
+        return float(np.clip(self.max_speed, edm.LOWER[2], edm.UPPER[2]))
+
+    @property
+    def polygon_factor(self) -> float:
+        """Apothem of the inscribed regular polygon of the unit disc, ``cos(pi / sides)``."""
+        return math.cos(math.pi / self.polygon_sides)
+
+    @property
+    def braking_accel(self) -> float:
+        """Deceleration used by braking plans [m/s^2], inside the acceleration polygon."""
+        if self.model is RobotModel.DOUBLE_INTEGRATOR:
+            return self.max_accel * self.polygon_factor
+        return self.max_accel
+
+
+def _array(name: str, value: object, shape: tuple[int | None, ...]) -> np.ndarray:
+    array = np.array(value, dtype=np.float64, copy=True)
+    if array.ndim != len(shape) or any(
+        w is not None and g != w for g, w in zip(array.shape, shape, strict=True)
+    ):
+        shown = tuple("M" if s is None else s for s in shape)
+        raise ProblemShapeError(f"{name} must have shape {shown}; got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ProblemShapeError(f"{name} must be finite; got NaN or inf")
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RobotStates:
+    """Current states of the M robots of the team.
+
+    Attributes
+    ----------
+    positions : ndarray, shape (M, 2)
+        World positions [m].
+    velocities : ndarray, shape (M, 2)
+        World velocities [m/s].
+    headings : ndarray, shape (M,), optional
+        Headings [rad]; used by the unicycle model. Defaults to the velocity direction
+        (0 for a robot at rest).
+    stamp : float
+        Time of the states [s].
+    """
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    headings: np.ndarray | None = None
+    stamp: float = 0.0
+
+    def __post_init__(self) -> None:
+        positions = _array("RobotStates.positions", self.positions, (None, 2))
+        count = positions.shape[0]
+        if count < 1:
+            raise ProblemShapeError(
+                "RobotStates.positions must hold at least one robot; got (0, 2)"
+            )
+        velocities = _array("RobotStates.velocities", self.velocities, (count, 2))
+        if self.headings is None:
+            headings = np.where(
+                np.hypot(velocities[:, 0], velocities[:, 1]) > 1e-9,
+                np.arctan2(velocities[:, 1], velocities[:, 0]),
+                0.0,
+            )
+        else:
+            headings = self.headings
+        headings = _array("RobotStates.headings", headings, (count,))
+        if isinstance(self.stamp, bool) or not math.isfinite(float(self.stamp)):
+            raise ProblemShapeError(
+                f"RobotStates.stamp must be a finite number; got {self.stamp!r}"
+            )
+        object.__setattr__(self, "positions", positions)
+        object.__setattr__(self, "velocities", velocities)
+        object.__setattr__(self, "headings", headings)
+        object.__setattr__(self, "stamp", float(self.stamp))
+
+    @property
+    def count(self) -> int:
+        """Number of robots M."""
+        return int(self.positions.shape[0])
+
+    @property
+    def speeds(self) -> np.ndarray:
+        """Speed norms [m/s], shape (M,)."""
+        return np.hypot(self.velocities[:, 0], self.velocities[:, 1])
+
+    @property
+    def forward_speeds(self) -> np.ndarray:
+        """Velocity along the heading, at least 0 (the unicycle's speed state) [m/s], (M,)."""
+        heading = np.stack([np.cos(self.headings), np.sin(self.headings)], axis=1)
+        return np.maximum(np.einsum("ij,ij->i", self.velocities, heading), 0.0)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PlanTimings:
+    """Wall-clock timings of one cycle [ms]."""
+
+    build_ms: float = 0.0
+    solve_ms: float = 0.0
+    total_ms: float = 0.0
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WarmStart:
+    """A previous plan shifted one step: the linearisation point and initial guess.
+
+    Attributes
+    ----------
+    stamp : float
+        Time of index 0 [s].
+    positions, velocities : ndarray, shape (M, N + 1, 2)
+        World positions [m] and velocities [m/s].
+    headings : ndarray, shape (M, N + 1)
+        Headings [rad].
+    controls : ndarray, shape (M, N, 2)
+        Model controls (double integrator: world acceleration [m/s^2]; unicycle: forward
+        acceleration [m/s^2], yaw rate [rad/s]).
+    g : ndarray, shape (4,)
+        Caps of the plan.
+    applied_controls : ndarray, shape (M, 2)
+        Control in effect at ``stamp`` (the smoothness cost starts from it).
+    """
+
+    stamp: float
+    positions: np.ndarray
+    velocities: np.ndarray
+    headings: np.ndarray
+    controls: np.ndarray
+    g: np.ndarray
+    applied_controls: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        positions = _array("WarmStart.positions", self.positions, (None, None, 2))
+        count, steps = positions.shape[0], positions.shape[1] - 1
+        object.__setattr__(self, "positions", positions)
+        object.__setattr__(
+            self,
+            "velocities",
+            _array("WarmStart.velocities", self.velocities, (count, steps + 1, 2)),
+        )
+        object.__setattr__(
+            self, "headings", _array("WarmStart.headings", self.headings, (count, steps + 1))
+        )
+        object.__setattr__(
+            self, "controls", _array("WarmStart.controls", self.controls, (count, steps, 2))
+        )
+        object.__setattr__(self, "g", _array("WarmStart.g", self.g, (4,)))
+        applied = np.zeros((count, 2)) if self.applied_controls is None else self.applied_controls
+        object.__setattr__(
+            self, "applied_controls", _array("WarmStart.applied_controls", applied, (count, 2))
+        )
+        object.__setattr__(self, "stamp", float(self.stamp))
+
+    @property
+    def count(self) -> int:
+        """Number of robots M."""
+        return int(self.positions.shape[0])
+
+    @property
+    def horizon(self) -> int:
+        """Number of steps N."""
+        return int(self.controls.shape[1])
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Plan:
+    """The team's plan for one cycle, checked before it was returned.
+
+    Attributes
+    ----------
+    status : PlanStatus
+        Outcome; every ``FALLBACK_*`` plan is a braking plan that respects the limits.
+    reason : str
+        Human-readable explanation (empty when OPTIMAL).
+    mode : str
+        ``"transit"``, ``"surveillance"`` or ``"intervention"``.
+    solver : str
+        Backend that produced it (``"braking"`` for fallbacks).
+    model : RobotModel
+        Dynamics the plan was made for.
+    stamp : float
+        Time of index 0 (the robots' state stamp) [s].
+    dt : float
+        Step [s].
+    positions, velocities : ndarray, shape (M, N + 1, 2)
+        Planned world positions [m] and velocities [m/s]; index 0 is the current state.
+    headings : ndarray, shape (M, N + 1)
+        Planned headings [rad] (double integrator: velocity direction, held at rest).
+    controls : ndarray, shape (M, N, 2)
+        Model controls (see :class:`WarmStart`).
+    velocity_commands : ndarray, shape (M, 2)
+        World velocity setpoint for the first step, ``velocities[:, 1]`` [m/s].
+    twist_commands : ndarray, shape (M, 2)
+        (forward speed [m/s], yaw rate [rad/s]) for the first step.
+    g : GroupParams
+        The published caps; the plan's speeds, reaction distance, personal-space offset and
+        robot spacing stay within them.
+    s : float
+        Exact ``s(g)`` (Eq. 6), ``>= s_bound`` for every non-fallback plan.
+    s_min : float
+        The caller's bound.
+    s_bound : float
+        The bound the mode enforced (``>= s_min``; raised in surveillance / intervention).
+    slack_total : float
+        Sum of softened-constraint violations [m] (0 when every constraint held).
+    slack : Mapping[str, float]
+        Per kind (:data:`SLACK_KINDS`): largest violation [m].
+    min_clearance : float
+        Smallest centre distance to a predicted pedestrian over the checked steps minus
+        ``robot_radius + pedestrian_radius`` [m] (inf without pedestrians).
+    iterations : int
+        Solver iterations summed over linearisation iterations.
+    sqp_iterations : int
+        Linearisation iterations done.
+    timings : PlanTimings
+        Build, solve and total time [ms].
+    """
+
+    status: PlanStatus
+    reason: str
+    mode: str
+    solver: str
+    model: RobotModel
+    stamp: float
+    dt: float
+    positions: np.ndarray
+    velocities: np.ndarray
+    headings: np.ndarray
+    controls: np.ndarray
+    velocity_commands: np.ndarray
+    twist_commands: np.ndarray
+    g: GroupParams
+    s: float
+    s_min: float
+    s_bound: float
+    slack_total: float = 0.0
+    slack: Mapping[str, float] = field(default_factory=dict)
+    min_clearance: float = math.inf
+    iterations: int = 0
+    sqp_iterations: int = 0
+    timings: PlanTimings = field(default_factory=PlanTimings)
+
+    def __post_init__(self) -> None:
+        for name in ("positions", "velocities", "headings", "controls"):
+            value = np.array(getattr(self, name), dtype=np.float64)
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        for name in ("velocity_commands", "twist_commands"):
+            value = np.array(getattr(self, name), dtype=np.float64)
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+        slack = {kind: float(self.slack.get(kind, 0.0)) for kind in SLACK_KINDS}
+        object.__setattr__(self, "slack", MappingProxyType(slack))
+
+    @property
+    def is_fallback(self) -> bool:
+        """True for braking plans."""
+        return self.status.is_fallback
+
+    @property
+    def robot_count(self) -> int:
+        """Number of robots M."""
+        return int(self.positions.shape[0])
+
+    @property
+    def horizon(self) -> int:
+        """Number of steps N."""
+        return int(self.controls.shape[1])
+
+    @property
+    def times(self) -> np.ndarray:
+        """Times of the N + 1 plan indices [s], shape (N + 1,)."""
+        return self.stamp + self.dt * np.arange(self.horizon + 1)
+
+    def shifted(self, elapsed: float | None = None) -> WarmStart:
+        """Advance the plan by ``elapsed`` seconds (default one step ``dt``) into a warm start.
+
+        Controls are piecewise constant over the steps, so the new control ``j`` is the old
+        control in effect at ``stamp + elapsed + j dt`` (zero past the horizon); states are
+        interpolated linearly and extrapolated at constant velocity past the horizon, which is
+        consistent with both models under zero control. The planner re-rolls the model out
+        from the measured state with these controls, so only the controls must be exact.
+        """
+        dt, steps = self.dt, self.horizon
+        elapsed = dt if elapsed is None else float(elapsed)
+        if not (math.isfinite(elapsed) and elapsed >= 0.0):
+            raise ProblemShapeError(f"Plan.shifted: elapsed must be >= 0 s; got {elapsed}")
+        times = elapsed + dt * np.arange(steps + 1)
+        controls, applied = shift_controls(self.controls, dt, elapsed)
+        grid = dt * np.arange(steps + 1)
+        index = np.clip(np.searchsorted(grid, times, side="right") - 1, 0, steps - 1)
+        fraction = np.clip((times - grid[index]) / dt, 0.0, 1.0)
+        beyond = np.maximum(times - grid[-1], 0.0)
+
+        def sample(values: np.ndarray) -> np.ndarray:
+            lo, hi = values[:, index], values[:, index + 1]
+            shape = (1, -1) + (1,) * (values.ndim - 2)
+            return lo + fraction.reshape(shape) * (hi - lo)
+
+        positions = sample(self.positions) + beyond[None, :, None] * self.velocities[:, -1:]
+        velocities = sample(self.velocities)
+        headings = sample(np.unwrap(self.headings, axis=1))
+        return WarmStart(
+            stamp=self.stamp + elapsed,
+            positions=positions,
+            velocities=velocities,
+            headings=headings,
+            controls=controls,
+            g=self.g.as_array(),
+            applied_controls=applied,
+        )
+
+
+def shift_controls(
+    controls: np.ndarray, dt: float, elapsed: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Piecewise-constant controls (M, N, 2) advanced by ``elapsed`` [s] (zero past the end).
+
+    Returns the shifted controls and the control in effect at the new start (the one the
+    robots are executing), shape (M, 2).
+    """
+    steps = controls.shape[1]
+    start = elapsed / dt
+    index = np.floor(start + np.arange(steps) + 1e-9).astype(np.int64)
+    shifted = np.where(
+        (index < steps)[None, :, None], controls[:, np.minimum(index, steps - 1)], 0.0
+    )
+    applied_index = min(max(int(np.ceil(start - 1e-9)) - 1, 0), steps - 1)
+    return shifted, controls[:, applied_index].copy()
+
+
+def braking_plan(
+    robots: RobotStates,
+    config: MpcConfig,
+    *,
+    status: PlanStatus,
+    reason: str,
+    s_min: float = 0.0,
+    s_bound: float | None = None,
+    g: GroupParams | None = None,
+    mode: str = "transit",
+    timings: PlanTimings | None = None,
+    min_clearance: float = math.inf,
+) -> Plan:
+    """A plan that brings every robot to rest at ``config.braking_accel`` and then holds.
+
+    Pure function of its inputs; it respects the acceleration, speed and turn-rate limits (the
+    speed only falls, the heading is held). The service uses it for stale input too.
+
+    Parameters
+    ----------
+    robots : RobotStates
+        Current states.
+    config : MpcConfig
+        Limits, horizon and step.
+    status : PlanStatus
+        A ``FALLBACK_*`` status saying why.
+    reason : str
+        Human-readable reason.
+    s_min, s_bound : float
+        The caller's and the enforced invisibility bound (``s_bound`` defaults to ``s_min``).
+    g : GroupParams, optional
+        Caps to publish; default :func:`edm.caps_for` ``(s_bound)``.
+    mode : str
+        Mode that was requested.
+    timings : PlanTimings, optional
+        Timings to report.
+    min_clearance : float
+        Clearance to report [m].
+    """
+    if not isinstance(status, PlanStatus) or not status.is_fallback:
+        raise ProblemShapeError(f"braking_plan needs a FALLBACK_* status; got {status!r}")
+    if not isinstance(robots, RobotStates):
+        raise ProblemShapeError(f"braking_plan needs RobotStates; got {type(robots).__name__}")
+    s_min = float(s_min)
+    s_bound = s_min if s_bound is None else float(s_bound)
+    if g is None:
+        g = edm.caps_for(min(max(s_bound, 0.0), 1.0))
+    steps, dt, decel = config.horizon, config.dt, config.braking_accel
+    count = robots.count
+    positions = np.empty((count, steps + 1, 2))
+    velocities = np.empty((count, steps + 1, 2))
+    controls = np.zeros((count, steps, 2))
+    headings = np.repeat(robots.headings[:, None], steps + 1, axis=1)
+    if config.model is RobotModel.UNICYCLE:
+        speed = robots.forward_speeds.copy()
+        direction = np.stack([np.cos(robots.headings), np.sin(robots.headings)], axis=1)
+    else:
+        speed = robots.speeds.copy()
+        safe = np.where(speed > 0.0, speed, 1.0)
+        direction = robots.velocities / safe[:, None]
+    positions[:, 0] = robots.positions
+    velocities[:, 0] = speed[:, None] * direction
+    for k in range(steps):
+        accel = np.minimum(decel, speed / dt)
+        new_speed = speed - accel * dt
+        positions[:, k + 1] = positions[:, k] + 0.5 * dt * (speed + new_speed)[:, None] * direction
+        velocities[:, k + 1] = new_speed[:, None] * direction
+        if config.model is RobotModel.UNICYCLE:
+            controls[:, k, 0] = -accel
+        else:
+            controls[:, k] = -accel[:, None] * direction
+        speed = new_speed
+    first = velocities[:, 1]
+    twist = np.stack([np.hypot(first[:, 0], first[:, 1]), np.zeros(count)], axis=1)
+    return Plan(
+        status=status,
+        reason=str(reason),
+        mode=mode,
+        solver="braking",
+        model=config.model,
+        stamp=robots.stamp,
+        dt=dt,
+        positions=positions,
+        velocities=velocities,
+        headings=headings,
+        controls=controls,
+        velocity_commands=first,
+        twist_commands=twist,
+        g=g,
+        s=float(edm.invisibility(g.as_array())),
+        s_min=s_min,
+        s_bound=s_bound,
+        min_clearance=min_clearance,
+        timings=timings if timings is not None else PlanTimings(),
+    )
