@@ -198,9 +198,11 @@ def start_planner(zenoh_test_settings) -> Iterator[Callable[..., RunningNode]]:
 
     running: list[RunningNode] = []
 
-    def start(config, *, port: int | None = None, timeout: float = 20.0) -> RunningNode:
+    def start(
+        config, *, port: int | None = None, scheme: str = "tcp", timeout: float = 20.0
+    ) -> RunningNode:
         port = _free_port() if port is None else port
-        endpoint = f"tcp/127.0.0.1:{port}"
+        endpoint = f"{scheme}/127.0.0.1:{port}"
         settings = dataclasses.replace(
             config.zenoh,
             mode="peer",
