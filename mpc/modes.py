@@ -9,8 +9,8 @@ r"""Modes: what the robots aim for and which invisibility bound they plan with.
 * ``intervention`` (seed Section V): a pedestrian whose predicted mean enters a restricted zone
   within the horizon is a threat, with time to intrusion ``t`` (first predicted step inside).
   The most urgent threats get one robot each (optimal assignment by distance); the robot's
-  goal is the intercept point on the pedestrian's predicted path ``intercept_offset`` before
-  the zone boundary. Urgency ``u = clip(1 - t_min / urgency_time_s, 0, 1)`` lowers the bound
+  goal is the intercept point ``intercept_offset`` outside where its predicted path crosses
+  the zone boundary (radially from the zone centre). Urgency ``u = clip(1 - t_min / urgency_time_s, 0, 1)`` lowers the bound
   from ``s_high = max(s_min, intervention_s_high)`` toward ``s_min``:
   ``s_bound = s_high - u (s_high - s_min)``, and pulls the preferred caps toward the most
   entitative caps allowed (``edm.caps_for(s_bound, weights=ones)``), so the team looks more
@@ -125,9 +125,15 @@ def intrusion_threats(
             crossing = _segment_crossing(before, after, zone)
             direction = after - before
             length = np.linalg.norm(direction)
-            unit = direction / length if length > 1e-9 else np.zeros(2)
             fraction = np.linalg.norm(crossing - before) / length if length > 1e-9 else 0.0
-            points.append(crossing - offset * unit)
+            # Stand off the entry point radially from the zone's centre, not back along the
+            # predicted path: the intercept then lies between the entrant and the zone
+            # without the robot walking into the pedestrian's predicted track, and it moves
+            # little when the predicted heading jitters.
+            outward = crossing - zone.mean(axis=0)
+            norm = np.linalg.norm(outward)
+            unit = outward / norm if norm > 1e-9 else -direction / max(length, 1e-9)
+            points.append(crossing + offset * unit)
             times.append((first - 1 + fraction) * dt)
     if not points:
         return np.zeros((0, 2)), np.zeros(0)

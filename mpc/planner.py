@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Sequence
@@ -9,11 +10,18 @@ from collections.abc import Sequence
 import numpy as np
 
 import edm
-from mpc.check import finalize
 from mpc.errors import ConfigError, ProblemShapeError
 from mpc.inputs import PlanInputs, validate_inputs
 from mpc.modes import decide_mode
-from mpc.problem import CycleData, assemble, crowd_at, make_scene, primal_guess
+from mpc.rescue import check_relaxed, evasive_plan, relaxed_bound
+from mpc.problem import (
+    CycleData,
+    assemble,
+    crowd_at,
+    make_scene,
+    primal_guess,
+    tracking_controls,
+)
 from mpc.solver import SolveResult, SolveStatus, make_backend
 from mpc.structure import QpStructure, build_structure
 from mpc.types import (
@@ -228,7 +236,8 @@ class Planner:
                 np.array(warm_start.g),
             )
         previous = self._previous
-        if previous is None:
+        if previous is None or previous.is_fallback:
+            # a braking plan is no motion to linearise about (see tracking_controls)
             return None
         elapsed = robots.stamp - previous.stamp
         if not (0.0 <= elapsed <= previous.dt * previous.horizon):
@@ -267,11 +276,14 @@ class Planner:
             distance = np.sqrt(np.einsum("mpi,mpi->mp", offsets, offsets))
             robot, ped = np.unravel_index(int(np.argmin(distance)), distance.shape)
             closest = float(distance[robot, ped])
-            if closest < config.pedestrian_clearance:
+            # Only body contact makes planning pointless; a pedestrian inside the inflated
+            # margins is planned around with the margins dropped (problem.inflation_factors).
+            if closest < config.collision_distance:
                 return fallback(
                     PlanStatus.FALLBACK_INFEASIBLE,
                     f"pedestrian {int(samples.ids[ped])} inside the safety disc of robot "
-                    f"{int(robot)} ({closest:.3f} m < {config.pedestrian_clearance:.3f} m)",
+                    f"{int(robot)} ({closest:.3f} m < {config.collision_distance:.3f} m: "
+                    "body contact)",
                     0.0,
                     0.0,
                     min_clearance=closest - config.collision_distance,
@@ -309,6 +321,17 @@ class Planner:
             applied=applied,
             reference_speed=reference_speed,
         )
+        notes = []
+        relaxed = relaxed_bound(structure, scene, inputs.s_min)
+        if relaxed < scene.s_bound:
+            notes.append(
+                f"invisibility bound lowered from {scene.s_bound:.3f} to {relaxed:.3f}: the "
+                "robots are too close to each other for the raised bound"
+            )
+            scene = dataclasses.replace(scene, s_bound=relaxed)
+            s_bound = relaxed
+        if warm is None and config.model is RobotModel.DOUBLE_INTEGRATOR:
+            lin_controls = tracking_controls(config, scene)
         if config.model is RobotModel.UNICYCLE:
             near = np.zeros(count, dtype=bool)
             if samples.count:
@@ -359,37 +382,54 @@ class Planner:
             SolveStatus.INFEASIBLE: PlanStatus.FALLBACK_INFEASIBLE,
             SolveStatus.ERROR: PlanStatus.FALLBACK_SOLVER_ERROR,
         }
-        if result.status in status_map:
-            return fallback(
-                status_map[result.status],
-                f"{self._backend.name}: {result.detail}",
-                build_ms,
-                solve_ms,
-            )
         late = result.status is SolveStatus.TIME_LIMIT or (
             config.time_limit_s > 0 and solve_ms > config.time_limit_s * 1e3
         )
-        checked = finalize(structure, scene, result.x)
-        if not checked.ok:
-            # An unconverged iterate (deadline / iteration cap) is used only if it passes.
-            if late:
-                return fallback(
-                    PlanStatus.FALLBACK_DEADLINE,
-                    f"solve stopped at the deadline ({solve_ms:.1f} ms) and its iterate failed "
-                    f"the check: {checked.reason}",
-                    build_ms,
-                    solve_ms,
-                )
-            if result.status is SolveStatus.MAX_ITER:
-                return fallback(
-                    PlanStatus.FALLBACK_SOLVER_ERROR,
-                    f"iteration cap reached and the iterate failed the check: {checked.reason}",
-                    build_ms,
-                    solve_ms,
-                )
-            return fallback(PlanStatus.FALLBACK_CHECK_FAILED, checked.reason, build_ms, solve_ms)
-        reasons = []
-        if result.status is not SolveStatus.SOLVED:
+        failure: tuple[PlanStatus, str] | None = None
+        checked = None
+        if result.status in status_map:
+            failure = (status_map[result.status], f"{self._backend.name}: {result.detail}")
+        else:
+            checked, used_scene = check_relaxed(structure, scene, result.x, inputs.s_min)
+            if not checked.ok:
+                # An unconverged iterate (deadline / iteration cap) is used only if it passes.
+                if late:
+                    failure = (
+                        PlanStatus.FALLBACK_DEADLINE,
+                        f"solve stopped at the deadline ({solve_ms:.1f} ms) and its iterate "
+                        f"failed the check: {checked.reason}",
+                    )
+                elif result.status is SolveStatus.MAX_ITER:
+                    failure = (
+                        PlanStatus.FALLBACK_SOLVER_ERROR,
+                        f"iteration cap reached and the iterate failed the check: "
+                        f"{checked.reason}",
+                    )
+                else:
+                    failure = (PlanStatus.FALLBACK_CHECK_FAILED, checked.reason)
+        if failure is not None:
+            rescue_start = time.perf_counter()
+            solution = None if result.x is None else result.x
+            g_start = g_guess if solution is None else solution[structure.g_index]
+            rescued = evasive_plan(structure, scene, solution, g_start, inputs.s_min)
+            build_ms += (time.perf_counter() - rescue_start) * 1e3
+            if rescued is None:
+                return fallback(failure[0], failure[1], build_ms, solve_ms)
+            checked, used_scene = rescued
+            notes.append(f"evasive plan used ({failure[1]})")
+            self._previous_y = None
+        else:
+            self._previous_y = result.y
+        if used_scene.s_bound < scene.s_bound:
+            notes.append(
+                f"invisibility bound lowered from {scene.s_bound:.3f} to "
+                f"{used_scene.s_bound:.3f} to what the plan's robot spacing allows"
+            )
+        s_bound = used_scene.s_bound
+        reasons = list(notes)
+        if failure is not None:
+            pass
+        elif result.status is not SolveStatus.SOLVED:
             reasons.append(f"{self._backend.name}: {result.detail} (checked iterate used)")
         elif late:
             reasons.append(f"solve took {solve_ms:.1f} ms, past the deadline (checked)")
@@ -400,7 +440,6 @@ class Planner:
                 + ", ".join(f"{kind} {value:.3f} m" for kind, value in used.items())
             )
         status = PlanStatus.SUBOPTIMAL if reasons else PlanStatus.OPTIMAL
-        self._previous_y = result.y
         self._previous_slots = _slot_ids(data.slot_pedestrians, scene.crowd.ids)
         return self._make_plan(
             inputs,

@@ -303,6 +303,47 @@ def _pass_by(
     )
 
 
+_PHYSICAL_TOLERANCE = 0.02  # [m] kept beyond body contact when the margins are dropped
+_INFLATION_RECOVERY_S = 1.0  # [s] dropped margins come back linearly over this time
+
+
+def inflation_factors(
+    config: MpcConfig,
+    scene: CycleScene,
+    slots: np.ndarray,
+    covariances: np.ndarray,
+    z: float,
+) -> np.ndarray:
+    """Share ``alpha`` in [0, 1] of the inflated margins each pedestrian row keeps, (M, N, K).
+
+    A pedestrian row asks for body contact distance plus ``alpha`` times the inflation
+    (safety margin, chance margin and the personal-space cap ``R``). ``alpha = 1`` everywhere
+    except for a pedestrian that is already inside the inflated disc of a robot: asking for
+    the full inflation at once would need slack (which is shared by all rows of a step and so
+    would relax the other pedestrians too) or make a margin-only overlap look like a
+    collision. For such a pedestrian the inflation starts at what the current gap allows
+    (down to the physical minimum, contact distance + 2 cm) and grows back to the full
+    margins over ``_INFLATION_RECOVERY_S``. Contact itself is never relaxed, and the plan is
+    still checked against contact by :func:`mpc.check.finalize`.
+
+    Parameters
+    ----------
+    slots : ndarray, shape (M, K)
+        Crowd index of each slot (any valid index for unused slots).
+    covariances : ndarray, shape (M, N, K, 2, 2)
+        Slot covariances per step.
+    """
+    crowd = scene.crowd
+    gap = np.linalg.norm(scene.x0[:, None, :2] - crowd.now[slots], axis=-1)  # (M, K)
+    sigma = np.sqrt(np.max(np.linalg.eigvalsh(covariances[:, 0]), axis=-1))  # (M, K)
+    full = config.safety_margin + scene.g_lower[1] + z * sigma
+    room = gap - config.collision_distance - _PHYSICAL_TOLERANCE
+    start = np.clip(room / np.maximum(full, 1e-9), 0.0, 1.0)  # (M, K)
+    steps = covariances.shape[1]
+    growth = config.dt * np.arange(1, steps + 1) / _INFLATION_RECOVERY_S  # (N,)
+    return np.minimum(1.0, start[:, None, :] + growth[None, :, None])
+
+
 def select_pedestrians(
     structure: QpStructure, scene: CycleScene, lin_positions: np.ndarray
 ) -> np.ndarray:
@@ -406,26 +447,34 @@ def assemble(
         normals = _unit(lin_pos[:, 1:, None, :] - means, np.broadcast_to(fallback, means.shape))
         z = NormalDist().inv_cdf(config.chance_confidence)
         previous = np.concatenate([crowd.now[safe][:, None], means[:, :-1]], axis=1)
+        alpha = inflation_factors(config, scene, safe, covs, z)  # (M, N, K)
         normals = _pass_by(
             normals,
             lin_pos[:, 1:, None, :] - means,
             scene.reference_velocities[:, :, None, :],
             (means - previous) / config.dt,
-            config.pedestrian_clearance
-            + scene.g_lower[1]
-            + z * np.sqrt(np.max(np.linalg.eigvalsh(covs), axis=-1)),
+            config.collision_distance
+            + _PHYSICAL_TOLERANCE
+            + alpha
+            * (
+                config.safety_margin
+                + scene.g_lower[1]
+                + z * np.sqrt(np.max(np.linalg.eigvalsh(covs), axis=-1))
+            ),
             (config.dt * (steps - 1 - np.arange(steps)))[None, :, None],
         )
         sigma2 = np.einsum("mkji,mkjil,mkjl->mkj", normals, covs, normals)
         rhs_ped = (
             np.einsum("mkji,mkji->mkj", normals, means - origin[:, None, None, :])
-            + config.pedestrian_clearance
-            + z * np.sqrt(np.maximum(sigma2, 0.0))
+            + config.collision_distance
+            + _PHYSICAL_TOLERANCE
+            + alpha * (config.safety_margin - _PHYSICAL_TOLERANCE)
+            + alpha * z * np.sqrt(np.maximum(sigma2, 0.0))
         )
         mask = used[:, None, :]
         values[..., 0] = normals[..., 0]
         values[..., 1] = normals[..., 1]
-        values[..., 2] = -1.0
+        values[..., 2] = -alpha
         values[..., 3] = 1.0
         values *= mask[..., None]
         ped_lower = np.where(mask, rhs_ped, -np.inf)
@@ -570,6 +619,30 @@ def assemble(
         lin_controls=lin_controls,
         slot_pedestrians=slot_peds,
     )
+
+
+def tracking_controls(config: MpcConfig, scene: CycleScene) -> np.ndarray:
+    """Controls (M, N, 2) of a double integrator that follows the reference velocities.
+
+    Each step accelerates toward the reference velocity of the next step, within the braking
+    acceleration (inside the acceleration polygon). Used as the linearisation point of a cold
+    start: linearised about the robots standing still, the half-planes of pedestrians that
+    walk past face every way over the horizon and push a robot at rest backwards or round in a
+    loop; about the motion the robot wants, they describe the encounters it will really have
+    (and :func:`_pass_by` can tilt them to pass).
+    """
+    dt = config.dt
+    count, steps = scene.references.shape[:2]
+    controls = np.zeros((count, steps, 2))
+    velocity = scene.x0[:, 2:].copy()
+    limit = config.braking_accel
+    for k in range(steps):
+        change = (scene.reference_velocities[:, k] - velocity) / dt
+        norm = np.linalg.norm(change, axis=-1, keepdims=True)
+        change *= np.minimum(1.0, limit / np.maximum(norm, 1e-12))
+        controls[:, k] = change
+        velocity = velocity + dt * change
+    return controls
 
 
 def primal_guess(structure: QpStructure, data: CycleData, g: np.ndarray) -> np.ndarray:

@@ -87,7 +87,8 @@ class OsqpBackend:
             "eps_prim_inf": 1e-5,
             "eps_dual_inf": 1e-5,
             "max_iter": config.max_iter,
-            "polishing": config.polish,
+            # tight tolerances ask for an exact answer: polish the active set as well
+            "polishing": config.polish or config.tolerance <= 1e-5,
             "polish_refine_iter": 5,
             "time_limit": config.time_limit_s if config.time_limit_s > 0 else 1e10,
             "warm_starting": True,

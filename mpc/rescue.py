@@ -1,0 +1,189 @@
+"""What the planner tries before it falls back to braking: a lower raised bound, evasive plans.
+
+A QP that failed (infeasible, solver error) or whose plan failed the check does not by itself
+mean that braking is the best the robots can do. Before a braking fallback, the planner tries,
+in order:
+
+1. *The caller's bound.* Surveillance and intervention raise the invisibility bound above the
+   caller's ``s_min`` as a preference. When robots are already closer to each other than that
+   raised bound allows (the realised cohesion follows from their spacing), no plan can meet it;
+   the plan is then checked against the highest bound its realised behaviour meets, never
+   below ``s_min`` (:func:`relaxed_bound`).
+2. *Evasive plans.* Per robot a small set of manoeuvres (the solver's own controls, braking,
+   and full acceleration in ``_DIRECTIONS`` directions for ``check_steps + 1`` steps followed by
+   braking; unicycle: the nine combinations of full / no / reverse acceleration and full left /
+   no / right turn) is rolled out with the model and scored by clearance to the predicted
+   pedestrians, the other robots (chosen greedily) and obstacles, then by progress toward the
+   reference. The team's choice goes through the very same :func:`mpc.check.finalize` as a QP
+   plan: limits, exact caps with ``s(g) >= s_bound``, no contact in the first
+   ``check_steps``. Only a plan that passes is used; otherwise the planner brakes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+import edm
+from mpc.check import CheckedPlan, finalize, realised_rollout
+from mpc.geometry import nearest_on_segments
+from mpc.problem import CycleScene
+from mpc.structure import QpStructure
+from mpc.types import RobotModel
+
+__all__ = ["evasive_plan", "relaxed_bound"]
+
+_DIRECTIONS = 16
+_CLEARANCE_CAP = 1.0  # [m] clearance beyond this does not make a manoeuvre better
+
+
+def relaxed_bound(structure: QpStructure, scene: CycleScene, s_min: float) -> float:
+    """Highest bound in ``[s_min, scene.s_bound]`` the team's current spacing can meet.
+
+    The realised cohesion of a plan follows from the smallest robot spacing over it, which
+    cannot grow much within a step; a raised bound above what the current spacing allows
+    (at the slowest preferred speed and the selection radius) is lowered to it.
+    """
+    config = structure.config
+    if scene.s_bound <= s_min or structure.pairs.shape[0] == 0 or config.robot_spread <= 0:
+        return scene.s_bound
+    first, second = structure.pairs[:, 0], structure.pairs[:, 1]
+    spacing = float(np.min(np.linalg.norm(scene.x0[first, :2] - scene.x0[second, :2], axis=-1)))
+    g = edm.LOWER.copy()
+    g[0] = scene.selection_radius
+    needed = 1.0 - (spacing - config.robot_clearance) / config.robot_spread
+    g[3] = float(np.clip(needed, edm.LOWER[3], edm.UPPER[3]))
+    reach = float(edm.invisibility_unchecked(g))
+    return float(min(scene.s_bound, max(s_min, reach - 0.02)))
+
+
+def check_relaxed(
+    structure: QpStructure, scene: CycleScene, solution: np.ndarray, s_min: float
+) -> tuple[CheckedPlan, CycleScene]:
+    """:func:`finalize`, and if it fails on a raised bound, again at the highest bound met."""
+    checked = finalize(structure, scene, solution)
+    if checked.ok or scene.s_bound <= s_min or "realised behaviour has s" not in checked.reason:
+        return checked, scene
+    from mpc.check import _realised_caps  # noqa: PLC0415 - internal helper of the check
+
+    states = checked.states
+    g_need = _realised_caps(structure, scene, states)
+    speeds = (
+        np.linalg.norm(states[:, 1:, 2:], axis=-1)
+        if structure.config.model is RobotModel.DOUBLE_INTEGRATOR
+        else np.abs(states[:, 1:, 3])
+    )
+    g_need[2] = max(float(np.max(speeds)), edm.LOWER[2])
+    s_need = float(edm.invisibility_unchecked(np.clip(g_need, edm.LOWER, edm.UPPER)))
+    bound = max(s_min, min(scene.s_bound, s_need - 1e-9))
+    if bound >= scene.s_bound:
+        return checked, scene
+    lowered = dataclasses.replace(scene, s_bound=bound)
+    again = finalize(structure, lowered, solution)
+    return (again, lowered) if again.ok else (checked, scene)
+
+
+def _di_candidates(config, x0: np.ndarray, steps: int, hold: int) -> np.ndarray:
+    """Controls (C, N, 2) of one double-integrator robot: brake, then push-and-brake fans."""
+    dt, accel = config.dt, config.braking_accel
+    angles = 2.0 * np.pi * np.arange(_DIRECTIONS) / _DIRECTIONS
+    push = accel * np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (D, 2)
+    count = _DIRECTIONS + 1
+    controls = np.zeros((count, steps, 2))
+    velocity = np.repeat(x0[None, 2:], count, axis=0)
+    for k in range(steps):
+        speed = np.linalg.norm(velocity, axis=-1)
+        brake = -velocity / np.maximum(speed, 1e-12)[:, None] * np.minimum(accel, speed / dt)[:, None]
+        u = brake.copy()
+        if k < hold:
+            u[1:] = push
+        new = velocity + dt * u
+        norm = np.linalg.norm(new, axis=-1)
+        over = norm > config.max_speed
+        new[over] *= (config.max_speed / norm[over])[:, None]
+        u = (new - velocity) / dt
+        controls[:, k] = u
+        velocity = new
+    return controls
+
+
+def _unicycle_candidates(config, steps: int, hold: int) -> np.ndarray:
+    """Controls (9, N, 2) of one unicycle robot: accelerations x turn rates, then braking."""
+    options = [(a, w) for a in (-1.0, 0.0, 1.0) for w in (-1.0, 0.0, 1.0)]
+    controls = np.zeros((len(options), steps, 2))
+    for c, (a, w) in enumerate(options):
+        controls[c, :hold, 0] = a * config.max_accel
+        controls[c, :hold, 1] = w * config.max_yaw_rate
+        controls[c, hold:, 0] = -config.max_accel
+    return controls
+
+
+def _clearance(config, scene: CycleScene, positions: np.ndarray, steps: int) -> np.ndarray:
+    """Smallest pedestrian / obstacle clearance of candidate paths (C, N+1, 2) over steps."""
+    part = positions[:, 1 : steps + 1]
+    clearance = np.full(part.shape[0], np.inf)
+    crowd = scene.crowd
+    if crowd.count:
+        offsets = part[:, None] - crowd.means[None, :, : part.shape[1]]
+        distance = np.sqrt(np.einsum("cpki,cpki->cpk", offsets, offsets))
+        clearance = np.min(distance, axis=(1, 2)) - config.collision_distance
+    if scene.edges.shape[0]:
+        _, distance = nearest_on_segments(part.reshape(-1, 2), scene.edges)
+        obstacle = distance.min(axis=1).reshape(part.shape[0], -1).min(axis=1)
+        clearance = np.minimum(clearance, obstacle - config.robot_radius)
+    return clearance
+
+
+def evasive_plan(
+    structure: QpStructure,
+    scene: CycleScene,
+    solution: np.ndarray | None,
+    g_guess: np.ndarray,
+    s_min: float,
+) -> tuple[CheckedPlan, CycleScene] | None:
+    """A checked evasive team plan (see the module docs), or None when none passes."""
+    config = structure.config
+    robots, steps = structure.robot_count, structure.horizon
+    hold = min(config.check_steps + 1, steps)
+    chosen = np.zeros((robots, steps, 2))
+    chosen_paths = np.zeros((robots, steps + 1, 2))
+    for i in range(robots):
+        x0 = scene.x0[i]
+        if config.model is RobotModel.DOUBLE_INTEGRATOR:
+            options = _di_candidates(config, x0, steps, hold)
+        else:
+            options = _unicycle_candidates(config, steps, hold)
+        if solution is not None:
+            own = solution[structure.u_index[i]]
+            if np.all(np.isfinite(own)):
+                options = np.concatenate([own[None], options], axis=0)
+        states, controls = realised_rollout(
+            config, np.repeat(x0[None], options.shape[0], axis=0), options
+        )
+        positions = states[:, :, :2]
+        near = _clearance(config, scene, positions, config.check_steps)
+        far = _clearance(config, scene, positions, steps)
+        if i:
+            others = chosen_paths[:i]
+            gaps = np.linalg.norm(positions[:, None] - others[None], axis=-1)  # (C, i, N+1)
+            robot_gap = gaps[:, :, 1:].min(axis=(1, 2)) - 2.0 * config.robot_radius
+            robot_near = gaps[:, :, 1 : config.check_steps + 1].min(axis=(1, 2)) - (
+                2.0 * config.robot_radius
+            )
+            near = np.minimum(near, robot_near)
+            far = np.minimum(far, robot_gap)
+        progress = -np.linalg.norm(positions[:, -1] - scene.references[i, -1], axis=-1)
+        score = (
+            np.minimum(near, 0.0) * 1e6
+            + np.minimum(far, _CLEARANCE_CAP) * 10.0
+            + progress
+        )
+        best = int(np.argmax(score))
+        chosen[i] = controls[best]
+        chosen_paths[i] = positions[best]
+    z = np.zeros(structure.n)
+    z[structure.u_index] = chosen
+    z[structure.g_index] = np.clip(g_guess, scene.g_lower, scene.g_upper)
+    checked, used = check_relaxed(structure, scene, z, s_min)
+    return (checked, used) if checked.ok else None

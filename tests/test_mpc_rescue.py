@@ -1,0 +1,186 @@
+"""Fallback reduction: margin-only overlaps, evasive plans, relaxed raised bounds, cold starts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import edm
+import mpc
+from mpc.problem import crowd_at, make_scene
+from mpc.rescue import evasive_plan, relaxed_bound
+from mpc.structure import build_structure
+from prediction import PredictedCrowd
+
+FAST = {"horizon": 12, "time_limit_s": 0.0}
+
+
+def _crowd(config, positions, velocities, stamp=0.0, std=0.05) -> PredictedCrowd:
+    return PredictedCrowd.constant_velocity(
+        positions=np.asarray(positions, float).reshape(-1, 2),
+        velocities=np.asarray(velocities, float).reshape(-1, 2),
+        horizon=config.horizon,
+        dt=config.dt,
+        stamp=stamp,
+        position_std=std,
+    )
+
+
+def _checked(plan: mpc.Plan, config: mpc.MpcConfig, peds: np.ndarray) -> None:
+    """Independent check of a non-fallback plan: limits, exact s, no contact early on."""
+    assert not plan.is_fallback, plan.reason
+    assert float(edm.invisibility(plan.g.as_array())) >= plan.s_bound - 1e-9
+    assert plan.s_bound >= plan.s_min - 1e-12
+    speeds = np.linalg.norm(plan.velocities, axis=-1)
+    assert np.all(speeds <= config.max_speed * (1 + 1e-9))
+    assert np.all(np.linalg.norm(plan.controls, axis=-1) <= config.max_accel * (1 + 1e-9))
+    gaps = np.linalg.norm(
+        plan.positions[:, 1 : config.check_steps + 1, None] - peds[None, :, None], axis=-1
+    )
+    assert gaps.min() >= config.collision_distance - 1e-9
+
+
+@pytest.mark.parametrize("gap", [0.62, 0.66, 0.69])
+def test_margin_only_overlap_gives_a_checked_plan(gap: float) -> None:
+    # A standing pedestrian inside the inflated disc (safety + chance + cap) but not touching:
+    # this used to be FALLBACK_INFEASIBLE ("inside the safety disc").
+    config = mpc.MpcConfig(**FAST)
+    assert config.collision_distance < gap < config.pedestrian_clearance
+    ped = np.array([[gap, 0.0]])
+    states = mpc.RobotStates(positions=[[0.0, 0.0]], velocities=[[0.0, 0.0]])
+    plan = mpc.Planner(config).plan(states, _crowd(config, ped, [[0.0, 0.0]]), [[-5.0, 0.0]],
+                                    s_min=0.5)
+    _checked(plan, config, ped)
+    # and it moves away from the pedestrian, not into it
+    assert plan.positions[0, -1, 0] < -0.05
+
+
+def test_contact_still_gives_flagged_fallback() -> None:
+    config = mpc.MpcConfig(**FAST)
+    states = mpc.RobotStates(positions=[[0.0, 0.0]], velocities=[[0.0, 0.0]])
+    plan = mpc.Planner(config).plan(
+        states, _crowd(config, [[0.5, 0.0]], [[0.0, 0.0]]), [[5.0, 0.0]], s_min=0.5
+    )
+    assert plan.status is mpc.PlanStatus.FALLBACK_INFEASIBLE
+    assert "contact" in plan.reason
+
+
+def test_evasive_plan_passes_the_check_where_braking_would_collide() -> None:
+    # Robot at 1 m/s, a pedestrian crossing just ahead: braking straight ahead leaves the
+    # robot in its path within the checked steps, a manoeuvre clears it.
+    config = mpc.MpcConfig(**FAST)
+    structure = build_structure(config, 1)
+    states = mpc.RobotStates(positions=[[0.0, 0.0]], velocities=[[1.0, 0.0]])
+    crowd = _crowd(config, [[0.6, -1.0]], [[0.0, 1.0]])
+    samples = crowd_at(crowd, stamp=0.0, dt=config.dt, steps=config.horizon)
+    scene = make_scene(
+        config, robots=states, samples=samples, paths=(np.array([[6.0, 0.0]]),), obstacles=(),
+        s_bound=0.5, g_nominal=config.nominal_caps.as_array(), applied=np.zeros((1, 2)),
+        reference_speed=config.max_speed,
+    )
+    braking = mpc.braking_plan(states, config, status=mpc.PlanStatus.FALLBACK_CHECK_FAILED,
+                               reason="test")
+    brake_gap = np.linalg.norm(
+        braking.positions[0, 1 : config.check_steps + 1] - samples.means[0, : config.check_steps],
+        axis=-1,
+    ).min()
+    assert brake_gap < config.collision_distance  # braking alone would touch
+    rescued = evasive_plan(structure, scene, None, scene.g_nominal, 0.5)
+    assert rescued is not None
+    checked, used = rescued
+    assert checked.ok and used.s_bound >= 0.5
+    gap = np.linalg.norm(
+        checked.states[0, 1 : config.check_steps + 1, :2] - samples.means[0, : config.check_steps],
+        axis=-1,
+    ).min()
+    assert gap >= config.collision_distance
+    assert float(edm.invisibility(checked.g)) >= used.s_bound - 1e-9
+
+
+def test_raised_bound_is_relaxed_to_what_the_spacing_allows_never_below_s_min() -> None:
+    config = mpc.MpcConfig(**FAST)
+    structure = build_structure(config, 2)
+    zone = np.array([[10.0, -1.0], [12.0, -1.0], [12.0, 1.0], [10.0, 1.0]])
+    # two robots 0.8 m apart: high realised cohesion, s = 0.9 is out of reach
+    states = mpc.RobotStates(positions=[[5.0, 0.0], [5.0, 0.8]], velocities=np.zeros((2, 2)))
+    empty = PredictedCrowd.empty(horizon=config.horizon, dt=config.dt)
+    samples = crowd_at(empty, stamp=0.0, dt=config.dt, steps=config.horizon)
+    scene = make_scene(
+        config, robots=states, samples=samples, paths=(states.positions[:1], states.positions[1:]),
+        obstacles=(), s_bound=0.9, g_nominal=config.nominal_caps.as_array(),
+        applied=np.zeros((2, 2)), reference_speed=config.max_speed,
+    )
+    lowered = relaxed_bound(structure, scene, 0.3)
+    assert 0.3 <= lowered < 0.9
+    assert relaxed_bound(structure, scene, 0.95) == pytest.approx(0.9)  # never below s_min
+    plan = mpc.Planner(config).plan(
+        states, empty, states.positions, s_min=0.3, mode="intervention", zones=[zone]
+    )
+    assert not plan.is_fallback, plan.reason
+    assert plan.s_bound >= 0.3 and plan.s >= plan.s_bound - 1e-9
+    assert float(edm.invisibility(plan.g.as_array())) >= plan.s_bound - 1e-9
+
+
+def test_start_from_rest_among_pedestrians_has_no_backward_motion() -> None:
+    # Robot at rest, goal ahead, a pedestrian crossing ahead of it: the cold start used to
+    # linearise about standing still and back the robot up / loop.
+    config = mpc.MpcConfig(time_limit_s=0.0)
+    planner = mpc.Planner(config)
+    pos, vel = np.array([[0.0, 0.0]]), np.zeros((1, 2))
+    goal = np.array([[8.0, 0.0]])
+    ped0, ped_v = np.array([[2.5, -2.0], [3.5, 2.5]]), np.array([[0.0, 1.0], [0.0, -1.0]])
+    xs = [0.0]
+    for k in range(15):
+        t = k * config.dt
+        plan = planner.plan(
+            mpc.RobotStates(positions=pos, velocities=vel, stamp=t),
+            _crowd(config, ped0 + t * ped_v, ped_v, t), goal, s_min=0.5,
+        )
+        pos, vel = plan.positions[:, 1].copy(), plan.velocities[:, 1].copy()
+        xs.append(float(pos[0, 0]))
+    assert min(np.diff(xs)) > -0.02  # never moves back toward the start
+    assert xs[-1] > 2.0  # and makes progress
+
+
+def test_arrival_without_overshoot() -> None:
+    config = mpc.MpcConfig(time_limit_s=0.0)
+    planner = mpc.Planner(config)
+    pos, vel = np.array([[0.0, 0.0], [0.0, 2.0]]), np.zeros((2, 2))
+    goals = pos + [6.0, 0.5]
+    empty = PredictedCrowd.empty(horizon=config.horizon, dt=config.dt)
+    furthest = -np.inf
+    for k in range(40):
+        plan = planner.plan(mpc.RobotStates(positions=pos, velocities=vel, stamp=k * config.dt),
+                            empty, goals, s_min=0.5)
+        pos, vel = plan.positions[:, 1].copy(), plan.velocities[:, 1].copy()
+        direction = (goals - [[0.0, 0.0], [0.0, 2.0]]) / np.linalg.norm([6.0, 0.5])
+        along = np.einsum("ij,ij->i", pos - goals, direction)
+        furthest = max(furthest, float(along.max()))
+    assert furthest < 0.1  # never beyond the goal by more than 10 cm
+    assert np.linalg.norm(pos - goals, axis=1).max() < 0.1
+
+
+def test_intervention_intercept_lies_between_entrant_and_zone() -> None:
+    config = mpc.MpcConfig(time_limit_s=0.0)
+    zone = np.array([[10.0, -1.0], [12.0, -1.0], [12.0, 1.0], [10.0, 1.0]])
+    # an entrant walking diagonally toward the zone's lower-left face
+    crowd = _crowd(config, [[6.0, -3.0]], [[1.0, 0.6]])
+    samples = crowd_at(crowd, stamp=0.0, dt=config.dt, steps=config.horizon)
+    from mpc.modes import intrusion_threats
+
+    points, times = intrusion_threats(samples, (zone,), config.dt, config.intercept_offset)
+    assert points.shape == (1, 2) and times[0] > 0
+    # outside the zone, and closer to the entrant's path than the zone centre is
+    from mpc.geometry import points_in_polygon
+
+    assert not points_in_polygon(points, zone)[0]
+    centre = zone.mean(axis=0)
+    entrant = samples.now[0]
+    assert np.linalg.norm(points[0] - entrant) < np.linalg.norm(centre - entrant)
+    planner = mpc.Planner(config)
+    states = mpc.RobotStates(positions=[[11.0, 3.0]], velocities=[[0.0, 0.0]])
+    plan = planner.plan(states, crowd, np.array([[11.0, 3.0]]), s_min=0.3, mode="intervention",
+                        zones=[zone])
+    assert not plan.is_fallback, plan.reason
+    heading = plan.positions[0, -1] - plan.positions[0, 0]
+    assert np.dot(heading, points[0] - states.positions[0]) > 0  # moves to block
