@@ -13,7 +13,9 @@ r"""Turn a solver's vector into a plan that is exact where the planner promises,
    with the exact formula. The published caps bound the realised behaviour *and* satisfy the
    bound exactly, whatever the solver's tolerance.
 3. The plan is checked: finite, within the acceleration / turn-rate / speed limits, ``s(g)``,
-   and clearance to every predicted pedestrian, robot and obstacle at the first steps.
+   no robot driving further toward a pedestrian already within ``pedestrian_clearance`` than
+   braking leaves, and clearance to every predicted pedestrian, robot and obstacle at the
+   first steps.
 """
 
 from __future__ import annotations
@@ -206,6 +208,54 @@ def _clearances(
     return ped, robot, obstacle
 
 
+_CLOSING_TOLERANCE = 0.02  # [m] beyond the least motion toward a pedestrian that braking allows
+
+
+def _closing_in(config: MpcConfig, scene: CycleScene, states: np.ndarray) -> str | None:
+    """Why the plan's first steps move a robot toward a pedestrian already within reach, or None.
+
+    A pedestrian is within reach when its centre is closer than ``pedestrian_clearance`` (body
+    contact plus the safety margin) now. The robot's own displacement toward that pedestrian's
+    current position over steps 1..check_steps may not exceed what braking at ``max_accel``
+    along that direction leaves (plus 2 cm): a robot already in contact range must not drive
+    further in, whatever the half-planes linearised about a stale plan allowed.
+    """
+    crowd = scene.crowd
+    if crowd.count == 0:
+        return None
+    origin = scene.x0[:, :2]
+    offsets = crowd.now[None, :, :] - origin[:, None, :]  # (M, P, 2)
+    distance = np.linalg.norm(offsets, axis=-1)
+    near = distance < config.pedestrian_clearance
+    if not np.any(near):
+        return None
+    steps = config.check_steps
+    if config.model is RobotModel.DOUBLE_INTEGRATOR:
+        velocity = scene.x0[:, 2:]
+    else:
+        velocity = scene.x0[:, 3:4] * np.stack(
+            [np.cos(scene.x0[:, 2]), np.sin(scene.x0[:, 2])], axis=1
+        )
+    times = config.dt * np.arange(1, steps + 1)
+    for i, p in zip(*np.nonzero(near), strict=True):
+        unit = offsets[i, p] / max(float(distance[i, p]), 1e-9)
+        toward = (states[i, 1 : steps + 1, :2] - origin[i]) @ unit  # (S,)
+        v_toward = float(velocity[i] @ unit)
+        least = np.where(
+            times <= max(v_toward, 0.0) / config.max_accel,
+            v_toward * times - 0.5 * config.max_accel * times**2,
+            max(v_toward, 0.0) ** 2 / (2.0 * config.max_accel),
+        )
+        excess = float(np.max(toward - np.maximum(least, 0.0)))
+        if excess > _CLOSING_TOLERANCE:
+            return (
+                f"robot {int(i)} moves {excess:.3f} m toward pedestrian {int(crowd.ids[p])} "
+                f"already within {float(distance[i, p]):.3f} m (< "
+                f"{config.pedestrian_clearance:.3f} m) in the first steps"
+            )
+    return None
+
+
 def finalize(structure: QpStructure, scene: CycleScene, solution: np.ndarray) -> CheckedPlan:
     """Roll out, make the caps exact and check one solver solution (see module docs)."""
     config = structure.config
@@ -271,6 +321,9 @@ def finalize(structure: QpStructure, scene: CycleScene, solution: np.ndarray) ->
     if not s >= scene.s_bound - 1e-9:
         return reject(f"s(g) = {s} below the bound {scene.s_bound}", g, s)
 
+    closing = _closing_in(config, scene, states)
+    if closing is not None:
+        return reject(closing, g, s)
     ped, robot, obstacle = _clearances(config, scene, states, config.check_steps)
     if ped < 0.0:
         return reject(

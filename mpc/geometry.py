@@ -65,6 +65,40 @@ def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     return np.count_nonzero(straddles & (x < cross_x), axis=-1) % 2 == 1
 
 
+def stopping_profile(
+    distance: np.ndarray, *, steps: int, dt: float, speed: float, decel: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance covered and speed at steps 1..N of a motion that stops after ``distance``.
+
+    The motion starts at ``v0 = min(speed, sqrt(2 decel distance))``, cruises at ``v0`` until
+    the braking distance ``v0^2 / (2 decel)`` is left, then decelerates at ``decel`` and
+    arrives at rest exactly at ``distance``. Reference points on this profile slow down with
+    the reference velocity (a reference that runs at cruise speed up to the goal and stops
+    dead there pulls the robot past the goal).
+
+    Parameters
+    ----------
+    distance : ndarray, shape (M,)
+        Distance to go [m], >= 0.
+
+    Returns
+    -------
+    covered, speeds : ndarray, shape (M, N)
+        [m] and [m/s].
+    """
+    distance = np.maximum(np.asarray(distance, dtype=np.float64), 0.0)
+    v0 = np.minimum(speed, np.sqrt(2.0 * decel * distance))  # (M,)
+    braking = v0**2 / (2.0 * decel)
+    cruise = np.where(v0 > 1e-12, (distance - braking) / np.maximum(v0, 1e-12), 0.0)
+    cruise = np.maximum(cruise, 0.0)[:, None]
+    times = dt * np.arange(1, steps + 1)[None, :]
+    late = np.clip(times - cruise, 0.0, v0[:, None] / decel)  # time spent braking
+    covered = v0[:, None] * np.minimum(times, cruise) + v0[:, None] * late - 0.5 * decel * late**2
+    speeds = np.where(times <= cruise, v0[:, None], v0[:, None] - decel * late)
+    covered = np.minimum(covered, distance[:, None])
+    return covered, np.maximum(speeds, 0.0)
+
+
 def path_reference(
     position: np.ndarray,
     path: np.ndarray,
@@ -122,15 +156,17 @@ def path_reference(
     if total <= 1e-9:
         points = np.repeat(polyline[-1:], steps, axis=0)
         return points, np.zeros((steps, 2))
-    # Arc length reached at each step at cruise speed (clamped at the end); the reference
-    # velocity slows down on a stopping profile toward the last waypoint.
-    arcs = np.minimum(total, start_arc + speed * dt * np.arange(1, steps + 1))
+    # Arc length and speed at each step on the stopping profile toward the last waypoint:
+    # points and velocities describe the same motion, which arrives at rest.
+    advance, ref_speed = stopping_profile(
+        np.array([max(total - start_arc, 0.0)]), steps=steps, dt=dt, speed=speed, decel=decel
+    )
+    arcs = np.minimum(total, start_arc + advance[0])
+    ref_speed = ref_speed[0]
     index = np.clip(np.searchsorted(arc, arcs, side="right") - 1, 0, len(lengths) - 1)
     fraction = (arcs - arc[index]) / np.where(lengths[index] > 0, lengths[index], 1.0)
     points = polyline[index] + fraction[:, None] * segments[index]
     tangents = segments[index] / np.where(lengths[index] > 0, lengths[index], 1.0)[:, None]
-    remaining = total - arcs
-    ref_speed = np.minimum(speed, np.sqrt(2.0 * decel * np.maximum(remaining, 0.0)))
     return points, ref_speed[:, None] * tangents
 
 
@@ -157,9 +193,7 @@ def point_references(
     offset = goals - positions
     total = np.linalg.norm(offset, axis=1)  # (M,)
     direction = offset / np.where(total > 1e-9, total, 1.0)[:, None]
-    arcs = np.minimum(total[:, None], speed * dt * np.arange(1, steps + 1)[None, :])  # (M, N)
+    arcs, ref_speed = stopping_profile(total, steps=steps, dt=dt, speed=speed, decel=decel)
     points = positions[:, None, :] + arcs[..., None] * direction[:, None, :]
-    remaining = total[:, None] - arcs
-    ref_speed = np.minimum(speed, np.sqrt(2.0 * decel * np.maximum(remaining, 0.0)))
     ref_speed = np.where(total[:, None] > 1e-9, ref_speed, 0.0)
     return points, ref_speed[..., None] * direction[:, None, :]

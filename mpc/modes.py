@@ -8,9 +8,14 @@ r"""Modes: what the robots aim for and which invisibility bound they plan with.
   so the team stays near-invisible (s near 1 is most invisible).
 * ``intervention`` (seed Section V): a pedestrian whose predicted mean enters a restricted zone
   within the horizon is a threat, with time to intrusion ``t`` (first predicted step inside).
-  The most urgent threats get one robot each (optimal assignment by distance); the robot's
-  goal is the intercept point ``intercept_offset`` outside where its predicted path crosses
-  the zone boundary (radially from the zone centre). Urgency ``u = clip(1 - t_min / urgency_time_s, 0, 1)`` lowers the bound
+  The most urgent threats get one robot each (optimal assignment by distance, with
+  hysteresis: a robot keeps the entrant it blocked last cycle unless another assignment is
+  shorter by more than ``_KEEP_BONUS``; a robot that cannot reach the intercept point
+  ``_REACH_MARGIN_S`` before the entrant does goes only as far toward it as it can in time, at
+  least ``_MIN_ADVANCE``, so that it does not cut across the entrant's path as it arrives);
+  the robot's goal is the intercept point ``intercept_offset`` outside where its predicted
+  path crosses the zone boundary (radially from the zone centre). Urgency
+  ``u = clip(1 - t_min / urgency_time_s, 0, 1)`` lowers the bound
   from ``s_high = max(s_min, intervention_s_high)`` toward ``s_min``:
   ``s_bound = s_high - u (s_high - s_min)``, and pulls the preferred caps toward the most
   entitative caps allowed (``edm.caps_for(s_bound, weights=ones)``), so the team looks more
@@ -52,6 +57,9 @@ class ModeDecision:
         Surveillance targets or intercept points used (empty in transit).
     urgency : float
         Intervention urgency in [0, 1] (0 elsewhere).
+    assignment : tuple of int
+        Intervention: track id of the entrant each robot blocks, -1 for a robot at its post
+        (empty elsewhere). Passed back as ``previous`` next cycle for hysteresis.
     """
 
     paths: tuple[np.ndarray, ...]
@@ -59,6 +67,7 @@ class ModeDecision:
     g_nominal: np.ndarray
     targets: np.ndarray
     urgency: float = 0.0
+    assignment: tuple[int, ...] = ()
 
 
 def densest_groups(positions: np.ndarray, count: int, radius: float = _GROUP_RADIUS) -> np.ndarray:
@@ -108,15 +117,24 @@ def intrusion_threats(
 
     Sorted by time to intrusion (0 for a pedestrian already inside).
     """
-    points, times = [], []
+    points, times, _ = _threats(crowd, zones, dt, offset)
+    return points, times
+
+
+def _threats(
+    crowd: CrowdSamples, zones: tuple[np.ndarray, ...], dt: float, offset: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`intrusion_threats` and the crowd index of each threat."""
+    points, times, who = [], [], []
     if crowd.count == 0:
-        return np.zeros((0, 2)), np.zeros(0)
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64)
     track = np.concatenate([crowd.now[:, None], crowd.means], axis=1)  # (P, N + 1, 2)
     for zone in zones:
         inside = points_in_polygon(track, zone)  # (P, N + 1)
         entering = inside.any(axis=1)
         for p in np.flatnonzero(entering):
             first = int(np.argmax(inside[p]))
+            who.append(p)
             if first == 0:
                 points.append(track[p, 0])
                 times.append(0.0)
@@ -136,9 +154,9 @@ def intrusion_threats(
             points.append(crossing + offset * unit)
             times.append((first - 1 + fraction) * dt)
     if not points:
-        return np.zeros((0, 2)), np.zeros(0)
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64)
     order = np.argsort(times, kind="stable")
-    return np.array(points)[order], np.array(times)[order]
+    return np.array(points)[order], np.array(times)[order], np.array(who, dtype=np.int64)[order]
 
 
 def _segment_crossing(start: np.ndarray, end: np.ndarray, zone: np.ndarray) -> np.ndarray:
@@ -157,8 +175,18 @@ def _segment_crossing(start: np.ndarray, end: np.ndarray, zone: np.ndarray) -> n
     return start + float(np.min(t[hit])) * d
 
 
-def decide_mode(config: MpcConfig, inputs: PlanInputs, crowd: CrowdSamples) -> ModeDecision:
-    """Goals, bound and preferred caps for ``inputs.mode``."""
+def decide_mode(
+    config: MpcConfig,
+    inputs: PlanInputs,
+    crowd: CrowdSamples,
+    previous: tuple[int, ...] = (),
+) -> ModeDecision:
+    """Goals, bound and preferred caps for ``inputs.mode``.
+
+    ``previous`` is the intervention assignment of the last cycle (track id per robot, -1 at
+    its post): a robot keeps blocking the same entrant while it is still predicted to enter,
+    unless another assignment is shorter by more than ``_KEEP_BONUS`` (hysteresis).
+    """
     nominal = config.nominal_caps.as_array()
     robots = inputs.robots.positions
     if inputs.mode == "transit":
@@ -183,20 +211,57 @@ def decide_mode(config: MpcConfig, inputs: PlanInputs, crowd: CrowdSamples) -> M
         goals = _viewpoints(robots, targets, reach, config.view_distance)
         return ModeDecision(paths=tuple(goals), s_bound=s_bound, g_nominal=nominal, targets=targets)
     # intervention
+    count = robots.shape[0]
+    idle = (-1,) * count
     s_high = max(inputs.s_min, config.intervention_s_high)
-    points, times = intrusion_threats(crowd, inputs.zones, config.dt, config.intercept_offset)
+    points, times, who = _threats(crowd, inputs.zones, config.dt, config.intercept_offset)
     if points.shape[0] == 0:
-        return ModeDecision(paths=inputs.paths, s_bound=s_high, g_nominal=nominal, targets=points)
+        return ModeDecision(
+            paths=inputs.paths, s_bound=s_high, g_nominal=nominal, targets=points, assignment=idle
+        )
     urgency = float(np.clip(1.0 - times[0] / config.urgency_time_s, 0.0, 1.0))
     s_bound = s_high - urgency * (s_high - inputs.s_min)
     entitative = edm.caps_for(s_bound, weights=np.ones(4)).as_array()
     g_nominal = (1.0 - urgency) * nominal + urgency * entitative
-    threats = points[: robots.shape[0]]
+    ids = crowd.ids[who]
+    # Threats are candidates in order of urgency; those that a robot already blocks stay
+    # candidates even beyond the first M, so that a blocker is not pulled off by a newcomer.
+    keep = np.zeros(points.shape[0], dtype=bool)
+    keep[:count] = True
+    if len(previous) == count:
+        keep |= np.isin(ids, np.asarray(previous, dtype=np.int64))
+    chosen = np.flatnonzero(keep)
+    threats, threat_ids = points[chosen], ids[chosen]
     cost = np.linalg.norm(robots[:, None] - threats[None], axis=-1)
+    if len(previous) == count:
+        same = np.asarray(previous, dtype=np.int64)[:, None] == threat_ids[None, :]
+        cost = cost - _KEEP_BONUS * same
+    # A robot that cannot be at the intercept point well before the entrant would cut across
+    # the entrant's path just as it arrives: it heads for the point only as far as it can get
+    # in time (at least _MIN_ADVANCE, so it still moves to block), on its own side.
+    distance = np.linalg.norm(robots[:, None] - threats[None], axis=-1)
+    reach = _REACH_SPEED_SHARE * config.max_speed * np.maximum(
+        times[chosen] - _REACH_MARGIN_S, 0.0
+    )
+    reach = np.maximum(reach, _MIN_ADVANCE)  # (T,) [m]
     rows, cols = linear_sum_assignment(cost)
     paths = list(inputs.paths)
+    assignment = list(idle)
     for i, t in zip(rows, cols, strict=True):
-        paths[i] = threats[t][None, :]
+        share = min(1.0, reach[t] / max(distance[i, t], 1e-9))
+        paths[i] = (robots[i] + share * (threats[t] - robots[i]))[None, :]
+        assignment[i] = int(threat_ids[t])
     return ModeDecision(
-        paths=tuple(paths), s_bound=s_bound, g_nominal=g_nominal, targets=threats, urgency=urgency
+        paths=tuple(paths),
+        s_bound=s_bound,
+        g_nominal=g_nominal,
+        targets=threats,
+        urgency=urgency,
+        assignment=tuple(assignment),
     )
+
+
+_KEEP_BONUS = 1.5  # [m] an assignment kept from the last cycle counts this much shorter
+_REACH_SPEED_SHARE = 0.6  # robots reach intercept points at this share of max_speed
+_REACH_MARGIN_S = 0.5  # [s] a robot must be at the point this long before the entrant
+_MIN_ADVANCE = 1.0  # [m] a robot sent to block heads at least this far toward its point

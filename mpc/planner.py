@@ -78,6 +78,7 @@ class Planner:
         self._previous: Plan | None = None
         self._previous_y: np.ndarray | None = None
         self._previous_slots: np.ndarray | None = None
+        self._assignment: tuple[int, ...] = ()
         self.last_data: CycleData | None = None
         self.last_scene = None
         if robot_count is not None:
@@ -100,6 +101,7 @@ class Planner:
         self._previous = None
         self._previous_y = None
         self._previous_slots = None
+        self._assignment = ()
 
     @property
     def structure(self) -> QpStructure | None:
@@ -251,7 +253,8 @@ class Planner:
         assert structure is not None
         robots = inputs.robots
         samples = crowd_at(inputs.crowd, stamp=robots.stamp, dt=config.dt, steps=config.horizon)
-        decision = decide_mode(config, inputs, samples)
+        decision = decide_mode(config, inputs, samples, self._assignment)
+        self._assignment = decision.assignment
         s_bound = float(decision.s_bound)
 
         def fallback(status: PlanStatus, reason: str, build: float, solve: float, **kw) -> Plan:
@@ -549,7 +552,21 @@ class Planner:
         block = previous_y[slack_rows]
         out = np.empty_like(block)
         start = 0
-        for index in (structure.sp_index, structure.so_index, structure.sr_index.reshape(1, -1)):
+        # pedestrian slacks are per row: advanced like the pedestrian rows, slots by track id
+        size = structure.sp_index.size
+        part = block[:size].reshape(structure.sp_index.shape)  # (M, N, K)
+        moved = part.copy()
+        if shift:
+            moved[:, : max(part.shape[1] - shift, 0)] = part[:, shift:]
+            moved[:, max(part.shape[1] - shift, 0) :] = part[:, -1:]
+        if self._previous_slots is not None:
+            # a new or empty slot gets the dual of an unused slack: minus the L1 weight
+            match = (ids[:, :, None] == self._previous_slots[:, None, :]) & (ids[:, :, None] >= 0)
+            carried = np.einsum("mjl,mkl->mkj", match.astype(np.float64), moved)
+            moved = np.where(match.any(axis=2)[:, None, :], carried, -self.config.weights.slack)
+        out[:size] = moved.ravel()
+        start = size
+        for index in (structure.so_index, structure.sr_index.reshape(1, -1)):
             size = index.size
             if size:
                 part = block[start : start + size].reshape(index.shape)

@@ -190,7 +190,7 @@ def make_scene(
     x0 = initial_state(robots, config.model)
     refs = np.empty((robots.count, steps, 2))
     ref_vel = np.empty((robots.count, steps, 2))
-    decel = 0.5 * config.braking_accel
+    decel = config.braking_accel
     if all(path.shape[0] == 1 for path in paths):
         refs, ref_vel = point_references(
             robots.positions,
@@ -319,8 +319,8 @@ def inflation_factors(
     A pedestrian row asks for body contact distance plus ``alpha`` times the inflation
     (safety margin, chance margin and the personal-space cap ``R``). ``alpha = 1`` everywhere
     except for a pedestrian that is already inside the inflated disc of a robot: asking for
-    the full inflation at once would need slack (which is shared by all rows of a step and so
-    would relax the other pedestrians too) or make a margin-only overlap look like a
+    the full inflation at once would need slack (paid at the L1 weight on every step) or
+    make a margin-only overlap look like a
     collision. For such a pedestrian the inflation starts at what the current gap allows
     (down to the physical minimum, contact distance + 2 cm) and grows back to the full
     margins over ``_INFLATION_RECOVERY_S``. Contact itself is never relaxed, and the plan is
@@ -600,13 +600,15 @@ def assemble(
     relative_refs = scene.references - origin[:, None, :]
     q[x_index[:, :, 0]] = -2.0 * position_weight * relative_refs[..., 0]
     q[x_index[:, :, 1]] = -2.0 * position_weight * relative_refs[..., 1]
+    velocity_weight = np.full(steps, weights.velocity)
+    velocity_weight[-1] += weights.terminal_velocity
     if structure.unicycle:
         q[x_index[:, :, 3]] = (
-            -2.0 * weights.velocity * np.linalg.norm(scene.reference_velocities, axis=-1)
+            -2.0 * velocity_weight * np.linalg.norm(scene.reference_velocities, axis=-1)
         )
     else:
-        q[x_index[:, :, 2]] = -2.0 * weights.velocity * scene.reference_velocities[..., 0]
-        q[x_index[:, :, 3]] = -2.0 * weights.velocity * scene.reference_velocities[..., 1]
+        q[x_index[:, :, 2]] = -2.0 * velocity_weight * scene.reference_velocities[..., 0]
+        q[x_index[:, :, 3]] = -2.0 * velocity_weight * scene.reference_velocities[..., 1]
     q[structure.u_index[:, 0, :]] = -2.0 * weights.smoothness * scene.applied
     q[structure.g_index] = -2.0 * weights.caps * scene.g_nominal / _SPAN**2
     q[structure.slack_indices] = weights.slack
@@ -664,12 +666,14 @@ def cost_constant(structure: QpStructure, scene: CycleScene) -> float:
     position_weight[-1] += weights.terminal
     relative_refs = scene.references - scene.x0[:, None, :2]
     total = float(np.sum(position_weight[None, :, None] * relative_refs**2))
+    velocity_weight = np.full(steps, weights.velocity)
+    velocity_weight[-1] += weights.terminal_velocity
     if structure.unicycle:
-        total += weights.velocity * float(
-            np.sum(np.linalg.norm(scene.reference_velocities, axis=-1) ** 2)
+        total += float(
+            np.sum(velocity_weight * np.linalg.norm(scene.reference_velocities, axis=-1) ** 2)
         )
     else:
-        total += weights.velocity * float(np.sum(scene.reference_velocities**2))
+        total += float(np.sum(velocity_weight[None, :, None] * scene.reference_velocities**2))
     total += weights.smoothness * float(np.sum(scene.applied**2))
     total += weights.caps * float(np.sum((scene.g_nominal / _SPAN) ** 2))
     return total

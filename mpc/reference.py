@@ -120,9 +120,9 @@ class IpoptBackend:
                     add(ca.sumsqr(u), 0.0, config.max_accel**2)
                 position = x_next[0:2] - p_x0[i * STATE_SIZE : i * STATE_SIZE + 2]
                 absolute = x_next[0:2]
-                slack = z[int(st.sp_index[i, k])]
                 radius = z[int(st.g_index[1])]
                 for j in range(slots):
+                    slack = z[int(st.sp_index[i, k, j])]
                     base = (i * steps + k) * slots + j
                     m = p_means[2 * base : 2 * base + 2]
                     c = p_cov[3 * base : 3 * base + 3]

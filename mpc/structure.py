@@ -6,8 +6,15 @@ Decision vector ``z`` (in this order):
   positions are relative to the robot's current position (translation-invariant numbers);
 * controls ``u[i, k]``, k = 0..N-1, 2 per robot and step;
 * caps ``g = (neighbor_dist, radius, pref_speed, cohesion)``;
-* slacks ``sp[i, k]`` (pedestrian rows of robot i at step k), ``so[i, k]`` (obstacle rows,
-  only when obstacle slots exist) and ``sr[k]`` (robot-robot rows at step k, only when M > 1).
+* slacks ``sp[i, k, j]`` (one per pedestrian row: robot i, step k, pedestrian slot j),
+  ``so[i, k]`` (obstacle rows, only when obstacle slots exist) and ``sr[k]`` (robot-robot rows
+  at step k, only when M > 1).
+
+  The pedestrian slack is per row: a slack shared by all K pedestrian rows of a step let one
+  unavoidable violation loosen every other pedestrian's constraint at that step, so the L1
+  penalty was not exact per pedestrian. One slack per (robot, slot) shared over the steps
+  keeps the pattern as small but made OSQP stall (iteration cap) on plain scenes; per row the
+  penalty ``w sum sp`` is exact for each pedestrian and step and OSQP converges as before.
 
 Constraint rows ``l <= A z <= u`` in groups (every group keeps its row count whatever the
 scene: unused slots have zero coefficients and ``l = -inf, u = +inf``):
@@ -16,7 +23,7 @@ scene: unused slots have zero coefficients and ``l = -inf, u = +inf``):
 group       rows                                         meaning
 =========== ============================================ ========================================
 dyn         4 M N                                        ``x[k+1] - A_k x[k] - B_k u[k] = c_k``
-ped         K M N                                        ``n.p[i,k] - R + sp[i,k] >= rhs``
+ped         K M N                                        ``n.p[i,k] - R + sp[i,k,j] >= rhs``
 obs         L M N                                        ``n.p[i,k] + so[i,k] >= rhs``
 rr          M(M-1)/2 N                                   ``n.(p_i - p_j) + c GC + sr[k] >= d0 + c``
 speed       S M N (DI) or 2 M N (unicycle)               speed polygon under ``PS`` and the limit
@@ -81,8 +88,10 @@ class QpStructure:
     u_index : ndarray, shape (M, N, 2)
         Variable index of control ``u[i, k]``.
     g_index : ndarray, shape (4,)
-    sp_index, so_index : ndarray, shape (M, N)
-        Pedestrian / obstacle slack of robot i at step k + 1 (so_index empty without slots).
+    sp_index : ndarray, shape (M, N, K)
+        Pedestrian slack of robot i, step k + 1 and pedestrian slot j (one per row).
+    so_index : ndarray, shape (M, N)
+        Obstacle slack of robot i at step k + 1 (empty without obstacle slots).
     sr_index : ndarray, shape (N,)
         Robot-robot slack at step k + 1 (empty for one robot).
     pairs : ndarray, shape (Q, 2)
@@ -121,7 +130,7 @@ class QpStructure:
         offset += self.u_index.size
         self.g_index = offset + np.arange(4)
         offset += 4
-        self.sp_index = offset + np.arange(robots * steps).reshape(robots, steps)
+        self.sp_index = offset + np.arange(robots * steps * slots).reshape(robots, steps, slots)
         offset += self.sp_index.size
         if obstacle_slots:
             self.so_index = offset + np.arange(robots * steps).reshape(robots, steps)
@@ -178,7 +187,7 @@ class QpStructure:
             x[:, :, None, 0],
             x[:, :, None, 1],
             self.g_index[1],
-            self.sp_index[:, :, None],
+            self.sp_index,
         )
         add("ped", np.repeat(ped_rows[..., None], 4, axis=-1), ped_cols, ped_rows.size)
 
@@ -350,11 +359,13 @@ class QpStructure:
         x, u = self.x_index, self.u_index
         for c in (0, 1):
             diag[x[:, :, c]] += 2.0 * position_weight
+        velocity_weight = np.full(steps, weights.velocity)
+        velocity_weight[-1] += weights.terminal_velocity
         if self.unicycle:
-            diag[x[:, :, 3]] += 2.0 * weights.velocity
+            diag[x[:, :, 3]] += 2.0 * velocity_weight
         else:
-            diag[x[:, :, 2]] += 2.0 * weights.velocity
-            diag[x[:, :, 3]] += 2.0 * weights.velocity
+            diag[x[:, :, 2]] += 2.0 * velocity_weight
+            diag[x[:, :, 3]] += 2.0 * velocity_weight
         # effort on every control; smoothness: sum_k ||u_k - u_{k-1}||^2 with u_{-1} given
         diag[u] += 2.0 * weights.effort
         smooth = np.full(steps, 2.0 * weights.smoothness)

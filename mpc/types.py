@@ -105,6 +105,11 @@ class MpcWeights:
         On ``||p_N - r_N||^2`` at the end of the horizon.
     velocity : float
         Per step, on ``||v_k - v_ref_k||^2`` (reference velocity along the path).
+    terminal_velocity : float
+        Added to ``velocity`` at the end of the horizon. The reference velocity there is the
+        cruise velocity while the goal is beyond the horizon and zero once the stop at the
+        goal fits in it: the robot then plans to be at rest by the horizon's end and brakes
+        in time instead of sweeping past the goal and coming back.
     effort : float
         Per step, on the squared control (acceleration; unicycle also yaw rate).
     smoothness : float
@@ -119,13 +124,22 @@ class MpcWeights:
     tracking: float = 1.0
     terminal: float = 4.0
     velocity: float = 0.2
+    terminal_velocity: float = 5.0
     effort: float = 0.05
     smoothness: float = 0.2
     caps: float = 0.5
     slack: float = 1000.0
 
     def __post_init__(self) -> None:
-        for name in ("tracking", "terminal", "velocity", "effort", "smoothness", "caps"):
+        for name in (
+            "tracking",
+            "terminal",
+            "velocity",
+            "terminal_velocity",
+            "effort",
+            "smoothness",
+            "caps",
+        ):
             object.__setattr__(
                 self, name, _positive(f"MpcWeights.{name}", getattr(self, name), allow_zero=True)
             )

@@ -1,0 +1,167 @@
+"""Closed-loop quality of the planner: exact per-pedestrian slack, arrival, intervention.
+
+* Pedestrian slack is per row (robot, step, pedestrian): a violation forced by one pedestrian
+  does not loosen any other pedestrian's row (the L1 penalty is exact per pedestrian).
+* A robot sent to a goal arrives without sweeping past it (the reference decelerates).
+* Intervention: a robot keeps blocking the entrant it was assigned to (hysteresis), and a
+  plan that drives a robot further into a pedestrian already within reach is rejected.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mpc
+from mpc.check import finalize
+from mpc.inputs import validate_inputs
+from mpc.modes import decide_mode
+from mpc.problem import crowd_at
+from prediction import PredictedCrowd
+
+ZONE = np.array([[10.0, -1.0], [12.0, -1.0], [12.0, 1.0], [10.0, 1.0]])
+
+
+def _crowd(config, positions, velocities, stamp=0.0, std=0.05) -> PredictedCrowd:
+    crowd = PredictedCrowd.constant_velocity(
+        positions=np.asarray(positions, float).reshape(-1, 2),
+        velocities=np.asarray(velocities, float).reshape(-1, 2),
+        horizon=config.horizon,
+        dt=config.dt,
+        stamp=stamp,
+        position_std=std,
+    )
+    return crowd
+
+
+def test_every_pedestrian_row_has_its_own_slack() -> None:
+    """Structure: each pedestrian row's slack column appears in no other pedestrian row."""
+    config = mpc.MpcConfig(horizon=6, max_pedestrian_slots=4)
+    structure = mpc.Planner(config, robot_count=2).structure
+    group = structure.groups["ped"]
+    slack_columns = np.asarray(structure.sp_index).ravel()
+    assert np.unique(slack_columns).size == group.rows.stop - group.rows.start
+    pattern = structure.a_matrix(np.ones(structure.a_nnz)).tocsr()[group.rows]
+    in_rows = pattern[:, slack_columns].toarray() != 0.0
+    assert np.all(in_rows.sum(axis=0) == 1)  # each slack in exactly one pedestrian row
+    assert np.all(in_rows.sum(axis=1) == 1)  # each row has exactly one slack
+
+
+def test_slack_of_one_pedestrian_moves_only_its_own_rows() -> None:
+    """Loaded QP: raising one pedestrian's slack changes ``A z`` on that row and no other."""
+    config = mpc.MpcConfig(horizon=6, time_limit_s=0.0)
+    planner = mpc.Planner(config, robot_count=1)
+    rng = np.random.default_rng(3)
+    peds = rng.uniform([1.0, -2.0], [4.0, 2.0], size=(5, 2))
+    robots = mpc.RobotStates(positions=[[0.0, 0.0]], velocities=[[0.0, 0.0]])
+    planner.plan(robots, _crowd(config, peds, np.zeros((5, 2))), [[5.0, 0.0]], s_min=0.3)
+    structure = planner.structure
+    a = planner.qp_snapshot()["A"]
+    rows = structure.groups["ped"].rows
+    used = np.flatnonzero(planner.last_data.slot_pedestrians[0] >= 0)
+    assert used.size >= 2
+    for j in used:
+        z = np.zeros(structure.n)
+        z[np.asarray(structure.sp_index)[0, 2, j]] = 1.0  # slack of slot j at step 3
+        moved = np.flatnonzero(np.abs((a @ z)[rows]) > 0.0)
+        assert moved.tolist() == [(2 * structure.slots) + int(j)]
+
+
+def _closed_loop(config, start, goal, cycles):
+    planner = mpc.Planner(config, robot_count=1)
+    pos, vel = np.array([start], float), np.zeros((1, 2))
+    crowd = PredictedCrowd.empty(horizon=config.horizon, dt=config.dt)
+    track = [pos[0].copy()]
+    for k in range(cycles):
+        states = mpc.RobotStates(positions=pos, velocities=vel, stamp=k * config.dt)
+        plan = planner.plan(states, crowd, [goal], s_min=0.3)
+        assert not plan.is_fallback, plan.reason
+        pos, vel = plan.positions[:, 1].copy(), plan.velocities[:, 1].copy()
+        track.append(pos[0].copy())
+    return np.array(track), vel[0]
+
+
+@pytest.mark.parametrize(
+    ("distance", "angle"), [(1.0, 0.3), (4.0, 2.5), (8.0, -1.9)]
+)
+def test_arrival_does_not_overshoot_the_goal(distance: float, angle: float) -> None:
+    """Closed loop in free space: the robot comes to rest at its goal without a wide sweep.
+
+    The reference decelerates to the goal and the terminal velocity is weighted; what is left
+    (up to about 0.35 m from a full-speed approach at the default solver tolerance, against
+    0.4 m before) is OSQP stopping early near its warm start (see the report).
+    """
+    config = mpc.MpcConfig(horizon=12, time_limit_s=0.0)
+    direction = np.array([np.cos(angle), np.sin(angle)])
+    goal = distance * direction
+    track, velocity = _closed_loop(config, [0.0, 0.0], goal, cycles=70)
+    past = (track - goal) @ direction  # > 0: beyond the goal along the approach
+    assert float(np.max(past)) < (0.08 if distance <= 1.0 else 0.36)
+    assert np.linalg.norm(track[-1] - goal) < 0.1
+    assert np.linalg.norm(velocity) < 0.1
+
+
+def _intervention_inputs(config, robots, peds, vels, previous_mode="intervention"):
+    crowd = _crowd(config, peds, vels)
+    states = mpc.RobotStates(positions=robots, velocities=np.zeros_like(np.asarray(robots)))
+    inputs = validate_inputs(
+        states, crowd, np.asarray(robots, float), s_min=0.3, mode=previous_mode,
+        zones=[ZONE], obstacles=(), targets=(),
+    )
+    return inputs, crowd_at(crowd, stamp=0.0, dt=config.dt, steps=config.horizon)
+
+
+def test_intervention_assignment_has_hysteresis() -> None:
+    """A robot keeps its entrant over an equally close one; released once that one turns away."""
+    config = mpc.MpcConfig(time_limit_s=0.0)
+    robot = [[11.0, 4.0]]
+    # two walkers heading down into the zone's top edge (y = 1), at x = 10.4 and 11.6
+    peds = np.array([[10.4, 4.5], [11.6, 4.6]])
+    vels = np.array([[0.0, -1.0], [0.0, -1.0]])
+    inputs, samples = _intervention_inputs(config, robot, peds, vels)
+    ids = samples.ids
+    fresh = decide_mode(config, inputs, samples)
+    first = fresh.assignment[0]
+    other = int(ids[0] if first == ids[1] else ids[1])
+    assert first in ids.tolist()
+    kept = decide_mode(config, inputs, samples, (other,))
+    assert kept.assignment == (other,)  # hysteresis: the previous entrant is kept
+    target = kept.paths[0][0]
+    index = int(np.flatnonzero(ids == other)[0])
+    # blocking that entrant: outside its crossing, on its side of the zone
+    assert np.sign(target[0] - 11.0) == np.sign(peds[index, 0] - 11.0)
+    assert abs(target[0] - peds[index, 0]) < 0.6 and target[1] > 1.0
+    # an entrant that is gone (not predicted to enter) releases the robot
+    away = vels.copy()
+    away[index] = [0.0, 1.0]
+    inputs, samples = _intervention_inputs(config, robot, peds, away)
+    assert decide_mode(config, inputs, samples, (other,)).assignment == (first,)
+
+
+def test_intervention_without_entrants_holds_posts() -> None:
+    config = mpc.MpcConfig(time_limit_s=0.0)
+    robots = [[9.0, 3.0], [13.0, -3.0]]
+    inputs, samples = _intervention_inputs(config, robots, [[20.0, 20.0]], [[1.0, 0.0]])
+    decision = decide_mode(config, inputs, samples, (5, 7))
+    assert decision.assignment == (-1, -1)
+    for path, post in zip(decision.paths, robots, strict=True):
+        assert np.allclose(path[-1], post)
+
+
+def test_check_rejects_driving_into_a_pedestrian_within_reach() -> None:
+    """A plan moving a robot toward a pedestrian closer than the clearance fails the check."""
+    config = mpc.MpcConfig(horizon=8, time_limit_s=0.0)
+    planner = mpc.Planner(config, robot_count=1)
+    gap = 0.5 * (config.collision_distance + config.pedestrian_clearance)
+    robots = mpc.RobotStates(positions=[[0.0, 0.0]], velocities=[[0.0, 0.0]])
+    crowd = _crowd(config, [[gap, 0.0]], [[0.0, 0.0]])
+    plan = planner.plan(robots, crowd, [[0.0, 3.0]], s_min=0.3)
+    structure, scene = planner.structure, planner.last_scene
+    toward = np.zeros(structure.n)
+    toward[np.asarray(structure.u_index)[0, :, 0]] = 0.5 * config.max_accel  # push +x
+    toward[structure.g_index] = plan.g.as_array()
+    checked = finalize(structure, scene, toward)
+    assert not checked.ok and "toward pedestrian" in checked.reason
+    away = toward.copy()
+    away[np.asarray(structure.u_index)[0, :, 0]] = -0.5 * config.max_accel
+    assert "toward pedestrian" not in finalize(structure, scene, away).reason
