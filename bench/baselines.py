@@ -151,8 +151,10 @@ class OrcaConfig:
                 raise ReplayConfigError(f"OrcaConfig.{name} must be > 0; got {value!r}")
         if not (isinstance(self.margin, (int, float)) and self.margin >= 0):
             raise ReplayConfigError(f"OrcaConfig.margin must be >= 0; got {self.margin!r}")
-        if isinstance(self.max_neighbors, bool) or not isinstance(self.max_neighbors, int) or (
-            self.max_neighbors < 1
+        if (
+            isinstance(self.max_neighbors, bool)
+            or not isinstance(self.max_neighbors, int)
+            or (self.max_neighbors < 1)
         ):
             raise ReplayConfigError(
                 f"OrcaConfig.max_neighbors must be an int >= 1; got {self.max_neighbors!r}"

@@ -351,8 +351,10 @@ class ReactiveConfig:
             ):
                 raise BenchError(f"ReactiveConfig.{name} must be a number >= 0; got {value!r}")
             object.__setattr__(self, name, float(value))
-        if isinstance(self.max_neighbors, bool) or not isinstance(self.max_neighbors, int) or (
-            self.max_neighbors < 1
+        if (
+            isinstance(self.max_neighbors, bool)
+            or not isinstance(self.max_neighbors, int)
+            or (self.max_neighbors < 1)
         ):
             raise BenchError(
                 f"ReactiveConfig.max_neighbors must be an int >= 1; got {self.max_neighbors!r}"
@@ -438,8 +440,10 @@ class ReactiveCrowd:
             position, velocity = ped.state(self._spawn[i])
             room = self._room + self.config.entry_lookahead * self._pref_speed[i]
             patient = now - self._spawn[i] < self.config.entry_patience - _EPS
-            if patient and self._robots.shape[0] and (
-                np.linalg.norm(self._robots - position, axis=1).min() < room
+            if (
+                patient
+                and self._robots.shape[0]
+                and (np.linalg.norm(self._robots - position, axis=1).min() < room)
             ):
                 if not self._waited[i]:
                     self._waited[i] = True

@@ -105,8 +105,10 @@ def interval_min_distances(
     result = np.where(present[:, None, :], point, np.inf)
     if robots.shape[0] >= 2:
         moving, _ = segment_min_distance(
-            robots[:-1, :, None, :], robots[1:, :, None, :],
-            pedestrians[:-1, None, :, :], pedestrians[1:, None, :, :],
+            robots[:-1, :, None, :],
+            robots[1:, :, None, :],
+            pedestrians[:-1, None, :, :],
+            pedestrians[1:, None, :, :],
         )
         both = (present[:-1] & present[1:])[:, None, :]
         result[:-1] = np.where(both, np.minimum(moving, result[:-1]), result[:-1])
@@ -200,9 +202,10 @@ def collision_counts(
     nxt = np.minimum(k + 1, last)
     prv = np.maximum(k - 1, 0)
     # the robot's own motion over the step that brought contact (the step before, at the end)
-    velocity = np.where(
-        (k < last)[:, None], robots[nxt, i] - robots[k, i], robots[k, i] - robots[prv, i]
-    ) / dt
+    velocity = (
+        np.where((k < last)[:, None], robots[nxt, i] - robots[k, i], robots[k, i] - robots[prv, i])
+        / dt
+    )
     toward = pedestrians[k, j] - robots[k, i]
     norm = np.linalg.norm(toward, axis=1)
     unit = toward / np.maximum(norm, 1e-12)[:, None]
@@ -243,9 +246,7 @@ def proxemic_intrusions(
     """Events of clearance (``distances - body_radii``) falling below each band [m]."""
     clearance = np.asarray(distances) - body_radii
     mask = np.broadcast_to(np.asarray(present)[:, None, :], clearance.shape)
-    return {
-        name: int(count_onsets(clearance < limit, mask).sum()) for name, limit in bands.items()
-    }
+    return {name: int(count_onsets(clearance < limit, mask).sum()) for name, limit in bands.items()}
 
 
 def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:

@@ -80,9 +80,7 @@ def _number(name: str, value: object, *, low: float | None = None, strict: bool 
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ReplayConfigError(f"{name} must be a number; got {value!r}")
     value = float(value)
-    if not math.isfinite(value) or (
-        low is not None and (value <= low if strict else value < low)
-    ):
+    if not math.isfinite(value) or (low is not None and (value <= low if strict else value < low)):
         bound = "" if low is None else (f" > {low}" if strict else f" >= {low}")
         raise ReplayConfigError(f"{name} must be a finite number{bound}; got {value}")
     return value
@@ -541,7 +539,9 @@ def run_episode(
         crowd_model = ReplayCrowd(scene.recorded, t_start=episode.t_start)
     else:
         crowd_model = ReactiveCrowd(
-            scene.recorded, t_start=episode.t_start, duration=episode.duration,
+            scene.recorded,
+            t_start=episode.t_start,
+            duration=episode.duration,
             config=config.reactive,
         )
     bank = TrackBank(PredictionConfig())
@@ -594,7 +594,9 @@ def run_episode(
         frames.append(state)
         bank.update(
             TrackFrame(
-                stamp=stamp, ids=state.ids, positions=state.positions,
+                stamp=stamp,
+                ids=state.ids,
+                positions=state.positions,
                 velocities=state.velocities,
             )
         )
@@ -621,8 +623,10 @@ def run_episode(
                 plan_positions.append(np.asarray(command.plan.positions))
             else:
                 if config.scenario == "surveillance":
-                    points = positions.copy() if target is None else _standoff(
-                        positions, np.asarray(target), view_distance
+                    points = (
+                        positions.copy()
+                        if target is None
+                        else _standoff(positions, np.asarray(target), view_distance)
                     )
                 else:
                     points = goals
@@ -637,8 +641,12 @@ def run_episode(
                 else:
                     command = controller.command(positions=positions, points=points)
                 positions, velocities = _apply_velocity(
-                    positions, velocities, command.velocities, dt=dt,
-                    max_speed=config.max_speed, max_accel=config.max_accel,
+                    positions,
+                    velocities,
+                    command.velocities,
+                    dt=dt,
+                    max_speed=config.max_speed,
+                    max_accel=config.max_accel,
                 )
             declared = command.declared
             cycle_ms.append(command.cycle_ms)
@@ -757,19 +765,35 @@ def _episode_metrics(
     }
     if count == 0:
         result.update(
-            success=None, reached=[], time_to_goal_s=None, path_length_m=None, jerk_rms=None,
+            success=None,
+            reached=[],
+            time_to_goal_s=None,
+            path_length_m=None,
+            jerk_rms=None,
             collisions_pedestrian={"robot_caused": 0, "pedestrian_caused": 0},
-            collisions_robot=0, min_distance_m=None, min_clearance_m=None,
+            collisions_robot=0,
+            min_distance_m=None,
+            min_clearance_m=None,
             personal_space_intrusions={name: 0 for name in m.PROXEMIC_BANDS},
-            coverage=None, s_realised_min=None, s_realised_mean=None,
-            s_min_satisfied_fraction=None, s_plan_min=None, cycle_ms=m.percentiles(np.zeros(0)),
-            cycle_ms_mean=None, fallbacks=0, statuses={},
+            coverage=None,
+            s_realised_min=None,
+            s_realised_mean=None,
+            s_min_satisfied_fraction=None,
+            s_plan_min=None,
+            cycle_ms=m.percentiles(np.zeros(0)),
+            cycle_ms_mean=None,
+            fallbacks=0,
+            statuses={},
         )
         return result
     distances = m.interval_min_distances(robots, ped_positions, present)
     collisions = m.collision_counts(
-        robots, ped_positions, present, dt=dt,
-        collision_distance=config.robot_radius + config.pedestrian_radius, distances=distances,
+        robots,
+        ped_positions,
+        present,
+        dt=dt,
+        collision_distance=config.robot_radius + config.pedestrian_radius,
+        distances=distances,
     )
     robot_robot = m.robot_robot_collisions(robots, robot_radius=config.robot_radius)
     body = config.robot_radius + config.pedestrian_radius
@@ -969,7 +993,10 @@ def run_replay(
         raise ReplayConfigError(f"--out {out}: exists and is not a folder")
     scene = load_scene(config)
     episodes = make_episodes(
-        scene.recorded, scene.geometry, config.scenario_config, seed=config.seed,
+        scene.recorded,
+        scene.geometry,
+        config.scenario_config,
+        seed=config.seed,
         count=config.episodes,
     )
     out.mkdir(parents=True, exist_ok=True)
@@ -983,7 +1010,11 @@ def run_replay(
     from tqdm import tqdm
 
     bar = tqdm(
-        total=len(wanted), initial=reused, disable=not show, file=sys.stderr, unit="episode",
+        total=len(wanted),
+        initial=reused,
+        disable=not show,
+        file=sys.stderr,
+        unit="episode",
         desc=f"replay {config.scenario}",
     )
 

@@ -239,8 +239,9 @@ def format_summary_table(summary: dict) -> str:
     for planner, s in summary.items():
         cycle = s["cycle_ms"]
         cycle_text = (
-            "-" if cycle["p50"] is None else
-            "/".join(_fmt(cycle[k], 1) for k in ("p50", "p95", "p99", "max"))
+            "-"
+            if cycle["p50"] is None
+            else "/".join(_fmt(cycle[k], 1) for k in ("p50", "p95", "p99", "max"))
         )
         row = [
             planner,
@@ -258,8 +259,9 @@ def format_summary_table(summary: dict) -> str:
             "-" if s["coverage"] is None else f"{100 * s['coverage']:.0f} %",
             str(s["personal_space_intrusions"]["personal"]),
             _fmt(s["s_realised_min"], 3),
-            "-" if s["s_min_satisfied_fraction"] is None else
-            f"{100 * s['s_min_satisfied_fraction']:.1f} %",
+            "-"
+            if s["s_min_satisfied_fraction"] is None
+            else f"{100 * s['s_min_satisfied_fraction']:.1f} %",
             cycle_text,
             str(s["fallbacks"]),
             _fmt(s["realtime_factor"], 0),
@@ -287,8 +289,12 @@ def _markdown(report: dict, files: dict, notes: list[str]) -> str:
         "",
     ]
     if files:
-        lines.append("Plots: " + ", ".join(f"[{name}]({path.name})" for name, path in files.items()
-                                          if path.suffix == ".png"))
+        lines.append(
+            "Plots: "
+            + ", ".join(
+                f"[{name}]({path.name})" for name, path in files.items() if path.suffix == ".png"
+            )
+        )
         lines.append("")
     if notes:
         lines.extend(f"- {note}" for note in notes)
@@ -335,10 +341,14 @@ def _plot_trajectories(path: Path, scene, config, traces: dict[str, dict], episo
     columns = min(len(names), 3)
     rows = int(math.ceil(len(names) / columns))
     fig, axes = plt.subplots(rows, columns, figsize=(5.0 * columns, 4.6 * rows), squeeze=False)
-    all_points = [episode_array for t in traces.values() for episode_array in (
-        t["robot_positions"].reshape(-1, 2),
-        t["pedestrian_positions"][t["pedestrian_present"]].reshape(-1, 2),
-    )]
+    all_points = [
+        episode_array
+        for t in traces.values()
+        for episode_array in (
+            t["robot_positions"].reshape(-1, 2),
+            t["pedestrian_positions"][t["pedestrian_present"]].reshape(-1, 2),
+        )
+    ]
     points = np.concatenate([p for p in all_points if p.size] or [np.zeros((1, 2))])
     lo, hi = points.min(axis=0) - 1.5, points.max(axis=0) + 1.5
     extent = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
@@ -369,7 +379,7 @@ def _plot_trajectories(path: Path, scene, config, traces: dict[str, dict], episo
         ax.set_aspect("equal")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
-    for ax in axes.ravel()[len(names):]:
+    for ax in axes.ravel()[len(names) :]:
         ax.axis("off")
     fig.suptitle(
         f"{config.scenario}, episode {episode['index']} (t = {episode['t_start']:.1f} s): "
@@ -394,8 +404,14 @@ def _plot_invisibility(path: Path, config, traces_by_planner: dict[str, list[dic
             if s.size == 0:
                 continue
             t = config.cycle_dt * np.arange(s.shape[0])
-            ax.plot(t, s, color=colors[n % len(colors)], lw=1.0, alpha=0.8,
-                    label=planner if e == 0 else None)
+            ax.plot(
+                t,
+                s,
+                color=colors[n % len(colors)],
+                lw=1.0,
+                alpha=0.8,
+                label=planner if e == 0 else None,
+            )
     ax.axhline(config.s_min, color="k", ls="--", lw=1.0, label=f"s_min = {config.s_min}")
     ax.set_xlabel("time in episode [s]")
     ax.set_ylabel("realised s")
@@ -433,22 +449,37 @@ def _plot_cycle_times(path: Path, cycles: dict[str, np.ndarray]) -> None:
 
 
 def _pose(x: float, y: float) -> dict:
-    return {"position": {"x": x, "y": y, "z": 0.0},
-            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+    return {
+        "position": {"x": x, "y": y, "z": 0.0},
+        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+    }
 
 
 def _sphere(x: float, y: float, diameter: float, rgba: tuple) -> dict:
     r, g, b, a = rgba
-    return {"pose": _pose(x, y), "size": {"x": diameter, "y": diameter, "z": 0.2},
-            "color": {"r": r, "g": g, "b": b, "a": a}}
+    return {
+        "pose": _pose(x, y),
+        "size": {"x": diameter, "y": diameter, "z": 0.2},
+        "color": {"r": r, "g": g, "b": b, "a": a},
+    }
 
 
 def _entity(entity_id: str, stamp: dict, *, spheres=(), lines=()) -> dict:
     return {
-        "timestamp": stamp, "frame_id": "world", "id": entity_id,
-        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "metadata": [],
-        "arrows": [], "cubes": [], "spheres": list(spheres), "cylinders": [],
-        "lines": list(lines), "triangles": [], "texts": [], "models": [],
+        "timestamp": stamp,
+        "frame_id": "world",
+        "id": entity_id,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": False,
+        "metadata": [],
+        "arrows": [],
+        "cubes": [],
+        "spheres": list(spheres),
+        "cylinders": [],
+        "lines": list(lines),
+        "triangles": [],
+        "texts": [],
+        "models": [],
     }
 
 
@@ -462,18 +493,25 @@ def _write_mcap(path: Path, traces: dict[str, dict], episode: dict, *, body: flo
     """
     from mcap.writer import Writer
 
-    colours = [(0.12, 0.47, 0.71, 1.0), (1.0, 0.5, 0.05, 1.0), (0.17, 0.63, 0.17, 1.0),
-               (0.84, 0.15, 0.16, 1.0), (0.58, 0.4, 0.74, 1.0)]
+    colours = [
+        (0.12, 0.47, 0.71, 1.0),
+        (1.0, 0.5, 0.05, 1.0),
+        (0.17, 0.63, 0.17, 1.0),
+        (0.84, 0.15, 0.16, 1.0),
+        (0.58, 0.4, 0.74, 1.0),
+    ]
     zones = [np.asarray(zone) for zone in episode.get("zones", [])]
     with path.open("wb") as stream:
         writer = Writer(stream)
         writer.start(profile="", library="sinav-bench")
         scene_schema = writer.register_schema(
-            name="foxglove.SceneUpdate", encoding="jsonschema",
+            name="foxglove.SceneUpdate",
+            encoding="jsonschema",
             data=json.dumps({"title": "foxglove.SceneUpdate", "type": "object"}).encode(),
         )
         state_schema = writer.register_schema(
-            name="sinav.ReplayState", encoding="jsonschema",
+            name="sinav.ReplayState",
+            encoding="jsonschema",
             data=json.dumps({"title": "sinav.ReplayState", "type": "object"}).encode(),
         )
         for planner, trace in traces.items():
@@ -492,39 +530,61 @@ def _write_mcap(path: Path, traces: dict[str, dict], episode: dict, *, body: flo
                 present = trace["pedestrian_present"][k]
                 peds = trace["pedestrian_positions"][k][present]
                 entities = [
-                    _entity("robots", stamp, spheres=[
-                        _sphere(float(p[0]), float(p[1]), body, colours[i % len(colours)])
-                        for i, p in enumerate(robots)
-                    ]),
-                    _entity("pedestrians", stamp, spheres=[
-                        _sphere(float(p[0]), float(p[1]), body, (0.5, 0.5, 0.5, 1.0))
-                        for p in peds
-                    ]),
+                    _entity(
+                        "robots",
+                        stamp,
+                        spheres=[
+                            _sphere(float(p[0]), float(p[1]), body, colours[i % len(colours)])
+                            for i, p in enumerate(robots)
+                        ],
+                    ),
+                    _entity(
+                        "pedestrians",
+                        stamp,
+                        spheres=[
+                            _sphere(float(p[0]), float(p[1]), body, (0.5, 0.5, 0.5, 1.0))
+                            for p in peds
+                        ],
+                    ),
                 ]
                 lines = []
                 if plans is not None and k < plans.shape[0]:
                     for i, path_i in enumerate(plans[k]):
                         r, g, b, a = colours[i % len(colours)]
-                        lines.append({
-                            "type": 0, "pose": _pose(0.0, 0.0), "thickness": 0.05,
-                            "scale_invariant": False,
-                            "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in path_i],
-                            "color": {"r": r, "g": g, "b": b, "a": 0.6},
-                            "colors": [], "indices": [],
-                        })
+                        lines.append(
+                            {
+                                "type": 0,
+                                "pose": _pose(0.0, 0.0),
+                                "thickness": 0.05,
+                                "scale_invariant": False,
+                                "points": [
+                                    {"x": float(x), "y": float(y), "z": 0.0} for x, y in path_i
+                                ],
+                                "color": {"r": r, "g": g, "b": b, "a": 0.6},
+                                "colors": [],
+                                "indices": [],
+                            }
+                        )
                 for zone in zones:
                     closed = np.vstack([zone, zone[:1]])
-                    lines.append({
-                        "type": 0, "pose": _pose(0.0, 0.0), "thickness": 0.08,
-                        "scale_invariant": False,
-                        "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in closed],
-                        "color": {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0}, "colors": [],
-                        "indices": [],
-                    })
+                    lines.append(
+                        {
+                            "type": 0,
+                            "pose": _pose(0.0, 0.0),
+                            "thickness": 0.08,
+                            "scale_invariant": False,
+                            "points": [{"x": float(x), "y": float(y), "z": 0.0} for x, y in closed],
+                            "color": {"r": 0.9, "g": 0.1, "b": 0.1, "a": 1.0},
+                            "colors": [],
+                            "indices": [],
+                        }
+                    )
                 if lines:
                     entities.append(_entity("plans_and_zones", stamp, lines=lines))
                 writer.add_message(
-                    channel_id=scene_channel, log_time=nanos, publish_time=nanos,
+                    channel_id=scene_channel,
+                    log_time=nanos,
+                    publish_time=nanos,
                     data=json.dumps({"deletions": [], "entities": entities}).encode(),
                 )
                 s = trace["s_realised"]
@@ -535,7 +595,9 @@ def _write_mcap(path: Path, traces: dict[str, dict], episode: dict, *, body: flo
                     "pedestrians": int(present.sum()),
                 }
                 writer.add_message(
-                    channel_id=state_channel, log_time=nanos, publish_time=nanos,
+                    channel_id=state_channel,
+                    log_time=nanos,
+                    publish_time=nanos,
                     data=json.dumps(state).encode(),
                 )
         writer.finish()
@@ -581,8 +643,9 @@ def write_report(
         else:
             if traces_first:
                 files["mcap"] = out / "replay.mcap"
-                _write_mcap(files["mcap"], traces_first, episode_first,
-                            body=2 * config.robot_radius)
+                _write_mcap(
+                    files["mcap"], traces_first, episode_first, body=2 * config.robot_radius
+                )
     json_path = out / "report.json"
     json_path.write_text(json.dumps(report, indent=2, sort_keys=False) + "\n")
     files = {"report.json": json_path, **files}
@@ -617,31 +680,42 @@ def format_text_table(summary: dict) -> str:
     rows = [[short for short, _ in TEXT_COLUMNS]]
     for planner, s in summary.items():
         cycle = s["cycle_ms"]
-        rows.append([
-            planner,
-            str(s["episodes"]),
-            "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.0f}%",
-            f"{s['collisions_pedestrian']['robot_caused']}/"
-            f"{s['collisions_pedestrian']['pedestrian_caused']}",
-            str(s["collisions_robot"]),
-            _fmt(s["min_distance_m"]),
-            _fmt(s["time_to_goal_s"], 1),
-            _fmt(s["additional_time_pct"], 1, "%"),
-            str(s["intrusions"]),
-            _fmt(s["intrusions_avoided"]),
-            str(s["personal_space_intrusions"]["personal"]),
-            _fmt(s["s_realised_min"], 3),
-            "-" if s["s_min_satisfied_fraction"] is None
-            else f"{100 * s['s_min_satisfied_fraction']:.1f}%",
-            "-" if cycle["p50"] is None
-            else "/".join(_fmt(cycle[k], 1) for k in ("p50", "p95", "max")),
-            str(s["fallbacks"]),
-            _fmt(s["realtime_factor"], 0),
-        ])
+        rows.append(
+            [
+                planner,
+                str(s["episodes"]),
+                "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.0f}%",
+                f"{s['collisions_pedestrian']['robot_caused']}/"
+                f"{s['collisions_pedestrian']['pedestrian_caused']}",
+                str(s["collisions_robot"]),
+                _fmt(s["min_distance_m"]),
+                _fmt(s["time_to_goal_s"], 1),
+                _fmt(s["additional_time_pct"], 1, "%"),
+                str(s["intrusions"]),
+                _fmt(s["intrusions_avoided"]),
+                str(s["personal_space_intrusions"]["personal"]),
+                _fmt(s["s_realised_min"], 3),
+                "-"
+                if s["s_min_satisfied_fraction"] is None
+                else f"{100 * s['s_min_satisfied_fraction']:.1f}%",
+                "-"
+                if cycle["p50"] is None
+                else "/".join(_fmt(cycle[k], 1) for k in ("p50", "p95", "max")),
+                str(s["fallbacks"]),
+                _fmt(s["realtime_factor"], 0),
+            ]
+        )
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(cell.rjust(w) if i else cell.ljust(w) for i, (cell, w) in
-                       enumerate(zip(row, widths, strict=True))) for row in rows]
+    lines = [
+        "  ".join(
+            cell.rjust(w) if i else cell.ljust(w)
+            for i, (cell, w) in enumerate(zip(row, widths, strict=True))
+        )
+        for row in rows
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
-    legend = "coll r/p: robot-caused/pedestrian-caused collisions; rr: robot-robot; " \
-             "ps<1.2: personal-space (1.2 m) intrusions; xRT: times faster than real time"
+    legend = (
+        "coll r/p: robot-caused/pedestrian-caused collisions; rr: robot-robot; "
+        "ps<1.2: personal-space (1.2 m) intrusions; xRT: times faster than real time"
+    )
     return "\n".join(lines + [legend])

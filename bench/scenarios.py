@@ -222,12 +222,12 @@ class ScenarioConfig:
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
-            raise ScenarioError(
-                f"scenario must be one of {list(SCENARIOS)}; got {self.scenario!r}"
-            )
+            raise ScenarioError(f"scenario must be one of {list(SCENARIOS)}; got {self.scenario!r}")
         robots = self.robots
-        if isinstance(robots, bool) or not isinstance(robots, (int, np.integer)) or not (
-            1 <= robots <= 10
+        if (
+            isinstance(robots, bool)
+            or not isinstance(robots, (int, np.integer))
+            or not (1 <= robots <= 10)
         ):
             raise ScenarioError(f"robots must be an integer in [1, 10]; got {robots!r}")
         object.__setattr__(self, "robots", int(robots))
@@ -418,7 +418,8 @@ def _target_group(
         return ()
     labels = edm.group_pedestrians(state.positions, state.velocities)
     lasting = {
-        ped.id for ped in recorded.overlapping(t_start, t_start)
+        ped.id
+        for ped in recorded.overlapping(t_start, t_start)
         if ped.end >= t_start + min(config.min_target_time, config.duration)
     }
     sizes = np.bincount(labels)
@@ -503,6 +504,4 @@ def make_episodes(
     count: int,
 ) -> tuple[Episode, ...]:
     """Episodes ``0 .. count - 1`` of ``seed``."""
-    return tuple(
-        make_episode(recorded, geometry, config, seed=seed, index=i) for i in range(count)
-    )
+    return tuple(make_episode(recorded, geometry, config, seed=seed, index=i) for i in range(count))

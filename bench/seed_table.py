@@ -35,8 +35,14 @@ def run(*, episodes: int, seed: int, jobs: int, out: Path, s_min: float, progres
         for scenario in ("transit", "intervention"):
             planners = PLANNERS + (("none",) if scenario == "intervention" else ())
             config = ReplayConfig(
-                data=sequence, scenario=scenario, crowd="reactive", robots=3,
-                planners=planners, s_min=s_min, episodes=episodes, seed=seed,
+                data=sequence,
+                scenario=scenario,
+                crowd="reactive",
+                robots=3,
+                planners=planners,
+                s_min=s_min,
+                episodes=episodes,
+                seed=seed,
             )
             outcome = run_replay(
                 config, out / f"{sequence}_{scenario}", jobs=jobs, progress=progress
@@ -84,7 +90,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     results = run(
-        episodes=args.episodes, seed=args.seed, jobs=args.jobs, out=args.out, s_min=args.s_min,
+        episodes=args.episodes,
+        seed=args.seed,
+        jobs=args.jobs,
+        out=args.out,
+        s_min=args.s_min,
         progress=None if not args.quiet else False,
     )
     text = table(results)

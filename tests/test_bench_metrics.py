@@ -176,13 +176,24 @@ def _record(index, planner, time_to_goal, intrusions, steps=10, satisfied=1.0):
         "planner": planner,
         "index": index,
         "metrics": {
-            "index": index, "success": True,
+            "index": index,
+            "success": True,
             "collisions_pedestrian": {"robot_caused": 1, "pedestrian_caused": 2},
-            "collisions_robot": 0, "min_distance_m": 1.0 + index, "min_clearance_m": 0.4 + index,
-            "time_to_goal_s": time_to_goal, "path_length_m": 5.0, "jerk_rms": 0.1,
-            "intrusions": intrusions, "personal_space_intrusions": {b: 1 for b in m.PROXEMIC_BANDS},
-            "coverage": None, "s_realised_min": 0.8, "s_min_satisfied_fraction": satisfied,
-            "s_plan_min": None, "fallbacks": 1, "steps": steps, "sim_time_s": steps * DT,
+            "collisions_robot": 0,
+            "min_distance_m": 1.0 + index,
+            "min_clearance_m": 0.4 + index,
+            "time_to_goal_s": time_to_goal,
+            "path_length_m": 5.0,
+            "jerk_rms": 0.1,
+            "intrusions": intrusions,
+            "personal_space_intrusions": {b: 1 for b in m.PROXEMIC_BANDS},
+            "coverage": None,
+            "s_realised_min": 0.8,
+            "s_min_satisfied_fraction": satisfied,
+            "s_plan_min": None,
+            "fallbacks": 1,
+            "steps": steps,
+            "sim_time_s": steps * DT,
             "wall_s": 0.1,
         },
     }
@@ -190,7 +201,9 @@ def _record(index, planner, time_to_goal, intrusions, steps=10, satisfied=1.0):
 
 def test_summary_additional_time_and_intrusions_avoided():
     reference = {
-        0: {"time_to_goal_s": 10.0}, 1: {"time_to_goal_s": 8.0}, 2: {"time_to_goal_s": None}
+        0: {"time_to_goal_s": 10.0},
+        1: {"time_to_goal_s": 8.0},
+        2: {"time_to_goal_s": None},
     }
     none = {0: {"intrusions": 5}, 1: {"intrusions": 2}, 2: {"intrusions": 1}}
     records = [
@@ -198,8 +211,13 @@ def test_summary_additional_time_and_intrusions_avoided():
         _record(1, "sinav", 10.0, 0, steps=30, satisfied=0.5),
         _record(2, "sinav", 9.0, 3, steps=10, satisfied=1.0),
     ]
-    summary = summarise(records, planner="sinav", reference=reference, no_robots=none,
-                        cycle_samples=np.array([1.0, 2.0, 3.0]))
+    summary = summarise(
+        records,
+        planner="sinav",
+        reference=reference,
+        no_robots=none,
+        cycle_samples=np.array([1.0, 2.0, 3.0]),
+    )
     assert summary["additional_time_pct"] == pytest.approx((20.0 + 25.0) / 2)  # episode 2 unpaired
     assert summary["intrusions_avoided"] == (5 - 1) + (2 - 0) + (1 - 3)
     assert summary["intrusions"] == 4

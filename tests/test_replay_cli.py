@@ -7,10 +7,25 @@ from service.cli import main
 
 def test_replay_compares_planners_given_as_list_and_repeated(tmp_path, capsys):
     out = tmp_path / "out"
-    status = main([
-        "replay", "--data", "zara01", "--planner", "straight,orca", "--planner", "sinav",
-        "--episodes", "1", "--duration", "4", "--out", str(out), "--quiet", "--no-plots",
-    ])
+    status = main(
+        [
+            "replay",
+            "--data",
+            "zara01",
+            "--planner",
+            "straight,orca",
+            "--planner",
+            "sinav",
+            "--episodes",
+            "1",
+            "--duration",
+            "4",
+            "--out",
+            str(out),
+            "--quiet",
+            "--no-plots",
+        ]
+    )
     captured = capsys.readouterr()
     assert status == 0, captured.err
     for planner in ("straight", "orca", "sinav"):
@@ -21,10 +36,22 @@ def test_replay_compares_planners_given_as_list_and_repeated(tmp_path, capsys):
 
 
 def test_replay_json_summary(tmp_path, capsys):
-    status = main([
-        "replay", "--planner", "straight", "--episodes", "1", "--duration", "4",
-        "--out", str(tmp_path), "--quiet", "--no-plots", "--json",
-    ])
+    status = main(
+        [
+            "replay",
+            "--planner",
+            "straight",
+            "--episodes",
+            "1",
+            "--duration",
+            "4",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+            "--no-plots",
+            "--json",
+        ]
+    )
     assert status == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["straight"]["episodes"] == 1

@@ -13,17 +13,28 @@ from bench.scenarios import make_episode
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SUMMARY_KEYS = {
-    "episodes", "success_rate", "collisions_pedestrian", "collisions_robot", "min_distance_m",
-    "time_to_goal_s", "additional_time_pct", "path_length_m", "intrusions",
-    "intrusions_avoided", "personal_space_intrusions", "s_realised_min",
-    "s_min_satisfied_fraction", "cycle_ms", "fallbacks", "wall_s", "realtime_factor",
+    "episodes",
+    "success_rate",
+    "collisions_pedestrian",
+    "collisions_robot",
+    "min_distance_m",
+    "time_to_goal_s",
+    "additional_time_pct",
+    "path_length_m",
+    "intrusions",
+    "intrusions_avoided",
+    "personal_space_intrusions",
+    "s_realised_min",
+    "s_min_satisfied_fraction",
+    "cycle_ms",
+    "fallbacks",
+    "wall_s",
+    "realtime_factor",
 }
 
 
 def _tiny(**overrides):
-    settings = dict(
-        data="zara01", planners=("sinav", "straight"), episodes=2, duration=4.0, seed=3
-    )
+    settings = dict(data="zara01", planners=("sinav", "straight"), episodes=2, duration=4.0, seed=3)
     settings.update(overrides)
     return ReplayConfig(**settings)
 
@@ -114,11 +125,12 @@ def test_interrupted_run_resumes_without_recomputing(tmp_path, monkeypatch):
     done_before = list(calls)
     outcome = run_replay(config, tmp_path, progress=False, plots=False)
     assert (outcome.computed, outcome.reused) == (2, 4)
-    assert calls[len(done_before):] and not set(calls[len(done_before):]) & set(done_before)
+    assert calls[len(done_before) :] and not set(calls[len(done_before) :]) & set(done_before)
     assert len(outcome.report["episodes"]) == 6
     # a different configuration does not reuse these results
-    other = run_replay(_tiny(planners=("straight",), episodes=1, s_min=0.5), tmp_path,
-                       progress=False, plots=False)
+    other = run_replay(
+        _tiny(planners=("straight",), episodes=1, s_min=0.5), tmp_path, progress=False, plots=False
+    )
     assert other.computed == 2
 
 

@@ -25,14 +25,18 @@ def add_run_options(parser: argparse.ArgumentParser, *, out_default: str | None)
     """Options shared by ``replay`` and ``demo`` (execution and output)."""
     parser.add_argument("--jobs", type=int, default=1, help="parallel worker processes (1)")
     parser.add_argument(
-        "--out", default=out_default, required=out_default is None, metavar="DIR",
+        "--out",
+        default=out_default,
+        required=out_default is None,
+        metavar="DIR",
         help="output folder (report.json, report.md, plots, episodes.jsonl)"
         + (f" (default {out_default})" if out_default else ""),
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument(
-        "--mcap", action="store_true",
+        "--mcap",
+        action="store_true",
         help="also write replay.mcap (robots, pedestrians, plans; needs the 'mcap' package)",
     )
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -41,13 +45,18 @@ def add_run_options(parser: argparse.ArgumentParser, *, out_default: str | None)
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the ``replay`` options."""
     parser.add_argument(
-        "--data", default="zara01", metavar="PATH",
+        "--data",
+        default="zara01",
+        metavar="PATH",
         help="trajectory file, sequence folder, or bundled name seq_eth|seq_hotel|zara01 "
         "(default zara01)",
     )
     parser.add_argument("--format", default="auto", choices=["auto", "obsmat", "sgan"])
     parser.add_argument(
-        "--data-dt", type=float, default=None, metavar="S",
+        "--data-dt",
+        type=float,
+        default=None,
+        metavar="S",
         help="seconds per annotated step (sgan files; default 0.4, obsmat derives it)",
     )
     parser.add_argument(
@@ -56,7 +65,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--crowd", default="reactive", choices=["replay", "reactive"])
     parser.add_argument("--robots", type=int, default=3, help="team size (3)")
     parser.add_argument(
-        "--planner", action="append", metavar="NAME",
+        "--planner",
+        action="append",
+        metavar="NAME",
         help=f"planner(s) to compare, repeatable or comma-separated: {', '.join(PLANNER_NAMES)} "
         "(default sinav); transit also runs orca as the time reference, intervention runs none",
     )
@@ -68,7 +79,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--cycle-dt", type=float, default=0.4, help="control cycle [s] (0.4)")
     parser.add_argument(
-        "--deadline-ms", type=float, default=0.0,
+        "--deadline-ms",
+        type=float,
+        default=0.0,
         help="MPC solve deadline [ms]; 0 = off so results do not depend on machine load (0)",
     )
     add_run_options(parser, out_default=None)
@@ -91,8 +104,10 @@ def print_summary(outcome, *, as_json: bool) -> None:
         print(format_text_table(summary))
         for note in outcome.notes:
             print(f"note: {note}")
-    print(f"report: {outcome.files['report.md']} (and report.json, plots in {outcome.out})",
-          file=sys.stderr if as_json else sys.stdout)
+    print(
+        f"report: {outcome.files['report.md']} (and report.json, plots in {outcome.out})",
+        file=sys.stderr if as_json else sys.stdout,
+    )
 
 
 def execute(args: argparse.Namespace, **options) -> int:
