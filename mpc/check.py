@@ -262,13 +262,14 @@ def finalize(structure: QpStructure, scene: CycleScene, solution: np.ndarray) ->
     controls = solution[structure.u_index]
     g_solver = solution[structure.g_index]
     states, controls = realised_rollout(config, scene.x0, controls)
+    unit = structure.slack_unit  # metres per unit of a slack variable
     slack_values = {
-        "pedestrian": float(np.max(solution[structure.sp_index], initial=0.0)),
-        "obstacle": float(np.max(solution[structure.so_index], initial=0.0)),
-        "robot": float(np.max(solution[structure.sr_index], initial=0.0)),
+        "pedestrian": unit * float(np.max(solution[structure.sp_index], initial=0.0)),
+        "obstacle": unit * float(np.max(solution[structure.so_index], initial=0.0)),
+        "robot": unit * float(np.max(solution[structure.sr_index], initial=0.0)),
     }
     slack_values = {k: (v if v > _SLACK_TOLERANCE else 0.0) for k, v in slack_values.items()}
-    all_slack = np.maximum(solution[structure.slack_indices], 0.0)
+    all_slack = unit * np.maximum(solution[structure.slack_indices], 0.0)
     slack_total = float(np.sum(all_slack[all_slack > _SLACK_TOLERANCE]))
 
     def reject(reason: str, g: np.ndarray = g_solver, s: float = math.nan) -> CheckedPlan:

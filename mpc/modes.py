@@ -240,9 +240,7 @@ def decide_mode(
     # the entrant's path just as it arrives: it heads for the point only as far as it can get
     # in time (at least _MIN_ADVANCE, so it still moves to block), on its own side.
     distance = np.linalg.norm(robots[:, None] - threats[None], axis=-1)
-    reach = _REACH_SPEED_SHARE * config.max_speed * np.maximum(
-        times[chosen] - _REACH_MARGIN_S, 0.0
-    )
+    reach = _REACH_SPEED_SHARE * config.max_speed * np.maximum(times[chosen] - _REACH_MARGIN_S, 0.0)
     reach = np.maximum(reach, _MIN_ADVANCE)  # (T,) [m]
     rows, cols = linear_sum_assignment(cost)
     paths = list(inputs.paths)

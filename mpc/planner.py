@@ -13,7 +13,6 @@ import edm
 from mpc.errors import ConfigError, ProblemShapeError
 from mpc.inputs import PlanInputs, validate_inputs
 from mpc.modes import decide_mode
-from mpc.rescue import check_relaxed, evasive_plan, relaxed_bound
 from mpc.problem import (
     CycleData,
     assemble,
@@ -22,6 +21,7 @@ from mpc.problem import (
     primal_guess,
     tracking_controls,
 )
+from mpc.rescue import check_relaxed, evasive_plan, relaxed_bound
 from mpc.solver import SolveResult, SolveStatus, make_backend
 from mpc.structure import QpStructure, build_structure
 from mpc.types import (
@@ -405,8 +405,7 @@ class Planner:
                 elif result.status is SolveStatus.MAX_ITER:
                     failure = (
                         PlanStatus.FALLBACK_SOLVER_ERROR,
-                        f"iteration cap reached and the iterate failed the check: "
-                        f"{checked.reason}",
+                        f"iteration cap reached and the iterate failed the check: {checked.reason}",
                     )
                 else:
                     failure = (PlanStatus.FALLBACK_CHECK_FAILED, checked.reason)
@@ -560,10 +559,11 @@ class Planner:
             moved[:, : max(part.shape[1] - shift, 0)] = part[:, shift:]
             moved[:, max(part.shape[1] - shift, 0) :] = part[:, -1:]
         if self._previous_slots is not None:
-            # a new or empty slot gets the dual of an unused slack: minus the L1 weight
+            # a new or empty slot gets the dual of an unused slack: minus its cost coefficient
             match = (ids[:, :, None] == self._previous_slots[:, None, :]) & (ids[:, :, None] >= 0)
             carried = np.einsum("mjl,mkl->mkj", match.astype(np.float64), moved)
-            moved = np.where(match.any(axis=2)[:, None, :], carried, -self.config.weights.slack)
+            unused = -self.config.weights.slack * structure.slack_unit
+            moved = np.where(match.any(axis=2)[:, None, :], carried, unused)
         out[:size] = moved.ravel()
         start = size
         for index in (structure.so_index, structure.sr_index.reshape(1, -1)):

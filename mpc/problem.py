@@ -475,7 +475,7 @@ def assemble(
         values[..., 0] = normals[..., 0]
         values[..., 1] = normals[..., 1]
         values[..., 2] = -alpha
-        values[..., 3] = 1.0
+        values[..., 3] = structure.slack_unit
         values *= mask[..., None]
         ped_lower = np.where(mask, rhs_ped, -np.inf)
     a_data[ped.entries] = values
@@ -525,7 +525,7 @@ def assemble(
             vals = np.zeros((points.shape[0], take, 3))
             vals[..., 0] = normals[..., 0]
             vals[..., 1] = normals[..., 1]
-            vals[..., 2] = 1.0
+            vals[..., 2] = structure.slack_unit
             vals *= active[..., None]
             values[:, :, :take] = vals.reshape(robots, steps, take, 3)
             obs_lower[:, :, :take] = np.where(active, rhs_obs, -np.inf).reshape(robots, steps, take)
@@ -550,7 +550,7 @@ def assemble(
         values[..., 0:2] = normals
         values[..., 2:4] = -normals
         values[..., 4] = spread
-        values[..., 5] = 1.0
+        values[..., 5] = structure.slack_unit
         a_data[rr.entries] = values
         relative = np.einsum("qki,qi->qk", normals, origin[first] - origin[second])
         lower[rr.rows] = (config.robot_clearance + spread - relative).ravel()
@@ -611,7 +611,7 @@ def assemble(
         q[x_index[:, :, 3]] = -2.0 * velocity_weight * scene.reference_velocities[..., 1]
     q[structure.u_index[:, 0, :]] = -2.0 * weights.smoothness * scene.applied
     q[structure.g_index] = -2.0 * weights.caps * scene.g_nominal / _SPAN**2
-    q[structure.slack_indices] = weights.slack
+    q[structure.slack_indices] = weights.slack * structure.slack_unit  # per metre: weights.slack
     return CycleData(
         q=q,
         l=lower,

@@ -122,7 +122,7 @@ class IpoptBackend:
                 absolute = x_next[0:2]
                 radius = z[int(st.g_index[1])]
                 for j in range(slots):
-                    slack = z[int(st.sp_index[i, k, j])]
+                    slack = st.slack_unit * z[int(st.sp_index[i, k, j])]
                     base = (i * steps + k) * slots + j
                     m = p_means[2 * base : 2 * base + 2]
                     c = p_cov[3 * base : 3 * base + 3]
@@ -137,13 +137,13 @@ class IpoptBackend:
                     base = (i * steps + k) * obstacle_slots + j
                     n = p_obs[3 * base : 3 * base + 2]
                     rhs = p_obs[3 * base + 2]
-                    so = z[int(st.so_index[i, k])]
+                    so = st.slack_unit * z[int(st.so_index[i, k])]
                     add(p_obs_mask[base] * (ca.dot(n, position) + so - rhs), 0.0, np.inf)
         spread = config.robot_spread
         for a, b in st.pairs:
             for k in range(steps):
                 d = state(int(a), k + 1)[0:2] - state(int(b), k + 1)[0:2]
-                tau = z[int(st.sr_index[k])]
+                tau = st.slack_unit * z[int(st.sr_index[k])]
                 gc = z[int(st.g_index[3])]
                 add(
                     ca.sqrt(ca.sumsqr(d) + 1e-9) + spread * gc + tau,

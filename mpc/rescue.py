@@ -94,7 +94,8 @@ def _di_candidates(config, x0: np.ndarray, steps: int, hold: int) -> np.ndarray:
     velocity = np.repeat(x0[None, 2:], count, axis=0)
     for k in range(steps):
         speed = np.linalg.norm(velocity, axis=-1)
-        brake = -velocity / np.maximum(speed, 1e-12)[:, None] * np.minimum(accel, speed / dt)[:, None]
+        direction = velocity / np.maximum(speed, 1e-12)[:, None]
+        brake = -direction * np.minimum(accel, speed / dt)[:, None]
         u = brake.copy()
         if k < hold:
             u[1:] = push
@@ -174,11 +175,7 @@ def evasive_plan(
             near = np.minimum(near, robot_near)
             far = np.minimum(far, robot_gap)
         progress = -np.linalg.norm(positions[:, -1] - scene.references[i, -1], axis=-1)
-        score = (
-            np.minimum(near, 0.0) * 1e6
-            + np.minimum(far, _CLEARANCE_CAP) * 10.0
-            + progress
-        )
+        score = np.minimum(near, 0.0) * 1e6 + np.minimum(far, _CLEARANCE_CAP) * 10.0 + progress
         best = int(np.argmax(score))
         chosen[i] = controls[best]
         chosen_paths[i] = positions[best]

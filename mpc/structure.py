@@ -54,6 +54,14 @@ from mpc.types import MpcConfig, RobotModel
 __all__ = ["QpStructure", "build_structure"]
 
 _SPAN = edm.UPPER - edm.LOWER
+#: Metres of slack per unit of a slack variable. The L1 weight (1000 per metre by default) is
+#: by far the largest cost coefficient; with slacks in metres it set OSQP's cost scaling and
+#: relative stopping tolerance, so solves stopped near their warm start (arrival overshoot of
+#: ~0.35 m) and needed a tight tolerance to be accurate. With the slack variable in units of
+#: 0.3 m its cost coefficient is 300 and its row coefficient 0.3: the penalty per metre, and
+#: with it the exact-L1 property, is unchanged. Much smaller units (0.01) make ADMM crawl when
+#: a slack is really used (a 1 m violation is 100 units away from the warm start).
+SLACK_UNIT = 0.3
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -94,6 +102,10 @@ class QpStructure:
         Obstacle slack of robot i at step k + 1 (empty without obstacle slots).
     sr_index : ndarray, shape (N,)
         Robot-robot slack at step k + 1 (empty for one robot).
+    slack_unit : float
+        Metres of slack per unit of a slack variable (:data:`SLACK_UNIT`): a row's slack
+        coefficient and a slack's cost coefficient carry this factor, and a solution's slack
+        values are multiplied by it to read metres.
     pairs : ndarray, shape (Q, 2)
         Robot pairs ``(i, j)``, i < j.
     P : scipy.sparse.csc_matrix
@@ -117,6 +129,7 @@ class QpStructure:
         facets = self.region_a.shape[0]
         unicycle = config.model is RobotModel.UNICYCLE
         self.unicycle = unicycle
+        self.slack_unit = SLACK_UNIT
 
         # ---- variables
         offset = 0

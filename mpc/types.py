@@ -197,7 +197,9 @@ class MpcConfig:
         ``"osqp"`` (set up once, warm-started updates), a qpsolvers backend from
         :data:`QP_SOLVERS`, or ``"ipopt"`` (the nonlinear reference, slow).
     tolerance : float
-        Absolute and relative termination tolerance of the QP solver.
+        Absolute and relative termination tolerance of the QP solver. The default 5e-3 is
+        sized for the rescaled slack variables (see ``mpc.structure.SLACK_UNIT``); 7e-3 was
+        faster but let a robot-caused collision through in the intervention replay.
     max_iter : int
         Iteration cap of the QP solver.
     polish : bool
@@ -244,7 +246,7 @@ class MpcConfig:
     nominal_caps: GroupParams = field(default_factory=GroupParams)
     sqp_iterations: int = 1
     solver: str = "osqp"
-    tolerance: float = 2e-3
+    tolerance: float = 5e-3
     max_iter: int = 250
     polish: bool = False
     constraint_margin: float = 2e-3

@@ -67,6 +67,31 @@ def test_slack_of_one_pedestrian_moves_only_its_own_rows() -> None:
         assert moved.tolist() == [(2 * structure.slots) + int(j)]
 
 
+def test_slack_penalty_per_metre_is_the_l1_weight() -> None:
+    """Loaded QP: whatever the slack variables' unit, one metre of row violation costs w.
+
+    A row's slack coefficient ``a`` turns a slack variable ``s`` into ``a s`` metres and its
+    cost coefficient is ``q``; the penalty per metre ``q / a`` must be ``MpcWeights.slack`` for
+    every used pedestrian and robot-robot row (the exact-L1 property).
+    """
+    config = mpc.MpcConfig(horizon=6, time_limit_s=0.0)
+    planner = mpc.Planner(config, robot_count=2)
+    rng = np.random.default_rng(5)
+    peds = rng.uniform([1.0, -2.0], [4.0, 2.0], size=(4, 2))
+    robots = mpc.RobotStates(positions=[[0.0, 0.0], [0.0, 1.5]], velocities=np.zeros((2, 2)))
+    planner.plan(
+        robots, _crowd(config, peds, np.zeros((4, 2))), [[5.0, 0.0], [5.0, 1.5]], s_min=0.3
+    )
+    structure, snapshot = planner.structure, planner.qp_snapshot()
+    a, q = snapshot["A"].tocsr(), snapshot["q"]
+    for name, columns in (("ped", structure.sp_index), ("rr", structure.sr_index)):
+        block = a[structure.groups[name].rows][:, np.asarray(columns).ravel()].toarray()
+        rows, cols = np.nonzero(block)
+        assert rows.size > 0, name
+        per_metre = q[np.asarray(columns).ravel()[cols]] / block[rows, cols]
+        np.testing.assert_allclose(per_metre, config.weights.slack, rtol=1e-12)
+
+
 def _closed_loop(config, start, goal, cycles):
     planner = mpc.Planner(config, robot_count=1)
     pos, vel = np.array([start], float), np.zeros((1, 2))
@@ -81,22 +106,21 @@ def _closed_loop(config, start, goal, cycles):
     return np.array(track), vel[0]
 
 
-@pytest.mark.parametrize(
-    ("distance", "angle"), [(1.0, 0.3), (4.0, 2.5), (8.0, -1.9)]
-)
+@pytest.mark.parametrize(("distance", "angle"), [(1.0, 0.3), (4.0, 2.5), (8.0, -1.9)])
 def test_arrival_does_not_overshoot_the_goal(distance: float, angle: float) -> None:
     """Closed loop in free space: the robot comes to rest at its goal without a wide sweep.
 
-    The reference decelerates to the goal and the terminal velocity is weighted; what is left
-    (up to about 0.35 m from a full-speed approach at the default solver tolerance, against
-    0.4 m before) is OSQP stopping early near its warm start (see the report).
+    The reference decelerates to the goal and the terminal velocity is weighted. With the
+    slacks in metres their L1 weight dominated OSQP's scaling and stopping test, OSQP stopped
+    near its warm start and the robot swept up to 0.35 m past the goal; with the slack
+    variables rescaled (``SLACK_UNIT``) it stays within a few centimetres.
     """
     config = mpc.MpcConfig(horizon=12, time_limit_s=0.0)
     direction = np.array([np.cos(angle), np.sin(angle)])
     goal = distance * direction
     track, velocity = _closed_loop(config, [0.0, 0.0], goal, cycles=70)
     past = (track - goal) @ direction  # > 0: beyond the goal along the approach
-    assert float(np.max(past)) < (0.08 if distance <= 1.0 else 0.36)
+    assert float(np.max(past)) < (0.05 if distance <= 1.0 else 0.1)
     assert np.linalg.norm(track[-1] - goal) < 0.1
     assert np.linalg.norm(velocity) < 0.1
 
@@ -105,8 +129,14 @@ def _intervention_inputs(config, robots, peds, vels, previous_mode="intervention
     crowd = _crowd(config, peds, vels)
     states = mpc.RobotStates(positions=robots, velocities=np.zeros_like(np.asarray(robots)))
     inputs = validate_inputs(
-        states, crowd, np.asarray(robots, float), s_min=0.3, mode=previous_mode,
-        zones=[ZONE], obstacles=(), targets=(),
+        states,
+        crowd,
+        np.asarray(robots, float),
+        s_min=0.3,
+        mode=previous_mode,
+        zones=[ZONE],
+        obstacles=(),
+        targets=(),
     )
     return inputs, crowd_at(crowd, stamp=0.0, dt=config.dt, steps=config.horizon)
 

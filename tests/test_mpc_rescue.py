@@ -48,8 +48,9 @@ def test_margin_only_overlap_gives_a_checked_plan(gap: float) -> None:
     assert config.collision_distance < gap < config.pedestrian_clearance
     ped = np.array([[gap, 0.0]])
     states = mpc.RobotStates(positions=[[0.0, 0.0]], velocities=[[0.0, 0.0]])
-    plan = mpc.Planner(config).plan(states, _crowd(config, ped, [[0.0, 0.0]]), [[-5.0, 0.0]],
-                                    s_min=0.5)
+    plan = mpc.Planner(config).plan(
+        states, _crowd(config, ped, [[0.0, 0.0]]), [[-5.0, 0.0]], s_min=0.5
+    )
     _checked(plan, config, ped)
     # and it moves away from the pedestrian, not into it
     assert plan.positions[0, -1, 0] < -0.05
@@ -74,12 +75,19 @@ def test_evasive_plan_passes_the_check_where_braking_would_collide() -> None:
     crowd = _crowd(config, [[0.6, -1.0]], [[0.0, 1.0]])
     samples = crowd_at(crowd, stamp=0.0, dt=config.dt, steps=config.horizon)
     scene = make_scene(
-        config, robots=states, samples=samples, paths=(np.array([[6.0, 0.0]]),), obstacles=(),
-        s_bound=0.5, g_nominal=config.nominal_caps.as_array(), applied=np.zeros((1, 2)),
+        config,
+        robots=states,
+        samples=samples,
+        paths=(np.array([[6.0, 0.0]]),),
+        obstacles=(),
+        s_bound=0.5,
+        g_nominal=config.nominal_caps.as_array(),
+        applied=np.zeros((1, 2)),
         reference_speed=config.max_speed,
     )
-    braking = mpc.braking_plan(states, config, status=mpc.PlanStatus.FALLBACK_CHECK_FAILED,
-                               reason="test")
+    braking = mpc.braking_plan(
+        states, config, status=mpc.PlanStatus.FALLBACK_CHECK_FAILED, reason="test"
+    )
     brake_gap = np.linalg.norm(
         braking.positions[0, 1 : config.check_steps + 1] - samples.means[0, : config.check_steps],
         axis=-1,
@@ -106,9 +114,15 @@ def test_raised_bound_is_relaxed_to_what_the_spacing_allows_never_below_s_min() 
     empty = PredictedCrowd.empty(horizon=config.horizon, dt=config.dt)
     samples = crowd_at(empty, stamp=0.0, dt=config.dt, steps=config.horizon)
     scene = make_scene(
-        config, robots=states, samples=samples, paths=(states.positions[:1], states.positions[1:]),
-        obstacles=(), s_bound=0.9, g_nominal=config.nominal_caps.as_array(),
-        applied=np.zeros((2, 2)), reference_speed=config.max_speed,
+        config,
+        robots=states,
+        samples=samples,
+        paths=(states.positions[:1], states.positions[1:]),
+        obstacles=(),
+        s_bound=0.9,
+        g_nominal=config.nominal_caps.as_array(),
+        applied=np.zeros((2, 2)),
+        reference_speed=config.max_speed,
     )
     lowered = relaxed_bound(structure, scene, 0.3)
     assert 0.3 <= lowered < 0.9
@@ -134,7 +148,9 @@ def test_start_from_rest_among_pedestrians_has_no_backward_motion() -> None:
         t = k * config.dt
         plan = planner.plan(
             mpc.RobotStates(positions=pos, velocities=vel, stamp=t),
-            _crowd(config, ped0 + t * ped_v, ped_v, t), goal, s_min=0.5,
+            _crowd(config, ped0 + t * ped_v, ped_v, t),
+            goal,
+            s_min=0.5,
         )
         pos, vel = plan.positions[:, 1].copy(), plan.velocities[:, 1].copy()
         xs.append(float(pos[0, 0]))
@@ -150,8 +166,12 @@ def test_arrival_without_overshoot() -> None:
     empty = PredictedCrowd.empty(horizon=config.horizon, dt=config.dt)
     furthest = -np.inf
     for k in range(40):
-        plan = planner.plan(mpc.RobotStates(positions=pos, velocities=vel, stamp=k * config.dt),
-                            empty, goals, s_min=0.5)
+        plan = planner.plan(
+            mpc.RobotStates(positions=pos, velocities=vel, stamp=k * config.dt),
+            empty,
+            goals,
+            s_min=0.5,
+        )
         pos, vel = plan.positions[:, 1].copy(), plan.velocities[:, 1].copy()
         direction = (goals - [[0.0, 0.0], [0.0, 2.0]]) / np.linalg.norm([6.0, 0.5])
         along = np.einsum("ij,ij->i", pos - goals, direction)
@@ -179,8 +199,9 @@ def test_intervention_intercept_lies_between_entrant_and_zone() -> None:
     assert np.linalg.norm(points[0] - entrant) < np.linalg.norm(centre - entrant)
     planner = mpc.Planner(config)
     states = mpc.RobotStates(positions=[[11.0, 3.0]], velocities=[[0.0, 0.0]])
-    plan = planner.plan(states, crowd, np.array([[11.0, 3.0]]), s_min=0.3, mode="intervention",
-                        zones=[zone])
+    plan = planner.plan(
+        states, crowd, np.array([[11.0, 3.0]]), s_min=0.3, mode="intervention", zones=[zone]
+    )
     assert not plan.is_fallback, plan.reason
     heading = plan.positions[0, -1] - plan.positions[0, 0]
     assert np.dot(heading, points[0] - states.positions[0]) > 0  # moves to block
