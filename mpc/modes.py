@@ -14,7 +14,12 @@ r"""Modes: what the robots aim for and which invisibility bound they plan with.
   ``_REACH_MARGIN_S`` before the entrant does goes only as far toward it as it can in time, at
   least ``_MIN_ADVANCE``, so that it does not cut across the entrant's path as it arrives);
   the robot's goal is the intercept point ``intercept_offset`` outside where its predicted
-  path crosses the zone boundary (radially from the zone centre). Urgency
+  path crosses the zone boundary (radially from the zone centre). The goal is cut back so
+  that the way to it keeps ``_CLEAR_FACTOR`` contact distances from the predicted tracks of
+  the other entrants, and, for a robot that is late, of its own entrant too (it waits beside
+  the entrant's path instead of meeting it head-on; a robot in time may stand in its way,
+  which is the block). A pedestrian already inside cannot be blocked and gets no robot (it
+  still sets the urgency). Urgency
   ``u = clip(1 - t_min / urgency_time_s, 0, 1)`` lowers the bound
   from ``s_high = max(s_min, intervention_s_high)`` toward ``s_min``:
   ``s_bound = s_high - u (s_high - s_min)``, and pulls the preferred caps toward the most
@@ -226,10 +231,11 @@ def decide_mode(
     ids = crowd.ids[who]
     # Threats are candidates in order of urgency; those that a robot already blocks stay
     # candidates even beyond the first M, so that a blocker is not pulled off by a newcomer.
-    keep = np.zeros(points.shape[0], dtype=bool)
-    keep[:count] = True
+    # One already inside cannot be blocked any more: no robot chases it.
+    outside = times > 0.0
+    keep = outside & (np.cumsum(outside) <= count)
     if len(previous) == count:
-        keep |= np.isin(ids, np.asarray(previous, dtype=np.int64))
+        keep |= outside & np.isin(ids, np.asarray(previous, dtype=np.int64))
     chosen = np.flatnonzero(keep)
     threats, threat_ids = points[chosen], ids[chosen]
     cost = np.linalg.norm(robots[:, None] - threats[None], axis=-1)
@@ -243,10 +249,21 @@ def decide_mode(
     reach = _REACH_SPEED_SHARE * config.max_speed * np.maximum(times[chosen] - _REACH_MARGIN_S, 0.0)
     reach = np.maximum(reach, _MIN_ADVANCE)  # (T,) [m]
     rows, cols = linear_sum_assignment(cost)
+    # Robots do not step into an entrant's way: the goal is also cut back to the last point on
+    # the way to the intercept that keeps _CLEAR_FACTOR contact distances from the entrants'
+    # predicted tracks (now and the horizon's means), so a late blocker waits beside the
+    # entrant's path instead of meeting it head-on.
+    entrants = np.unique(who)
+    tracks = np.concatenate([crowd.now[:, None], crowd.means], axis=1)[entrants]
+    clearance = _CLEAR_FACTOR * (config.robot_radius + config.pedestrian_radius)
     paths = list(inputs.paths)
     assignment = list(idle)
     for i, t in zip(rows, cols, strict=True):
         share = min(1.0, reach[t] / max(distance[i, t], 1e-9))
+        # In time, the robot may stand in its own entrant's way (that is the block); late,
+        # it keeps clear of that one too.
+        others = tracks if share < 1.0 else tracks[entrants != who[chosen[t]]]
+        share = _clear_share(robots[i], threats[t], share, others, clearance)
         paths[i] = (robots[i] + share * (threats[t] - robots[i]))[None, :]
         assignment[i] = int(threat_ids[t])
     return ModeDecision(
@@ -259,7 +276,33 @@ def decide_mode(
     )
 
 
+def _clear_share(
+    start: np.ndarray, end: np.ndarray, share: float, tracks: np.ndarray, clearance: float
+) -> float:
+    """Largest fraction <= share of start->end whose points all keep ``clearance`` from tracks.
+
+    ``tracks`` (E, N + 1, 2) are polylines [m]. A robot that starts closer than ``clearance``
+    may go on as long as it gets no closer than it starts.
+    """
+    if tracks.shape[0] == 0:
+        return share
+    fractions = np.linspace(0.0, share, _CLEAR_SAMPLES)
+    points = start + fractions[:, None] * (end - start)  # (S, 2)
+    a, b = tracks[:, :-1].reshape(-1, 2), tracks[:, 1:].reshape(-1, 2)  # segments (G, 2)
+    ab = b - a
+    length2 = np.maximum(np.einsum("gi,gi->g", ab, ab), 1e-12)
+    w = points[:, None] - a[None]  # (S, G, 2)
+    along = np.clip(np.einsum("sgi,gi->sg", w, ab) / length2, 0.0, 1.0)
+    gap = np.linalg.norm(w - along[..., None] * ab[None], axis=-1).min(axis=1)  # (S,)
+    blocked = np.flatnonzero(gap < min(clearance, gap[0]) - 1e-9)
+    if blocked.size == 0:
+        return share
+    return float(fractions[blocked[0] - 1])
+
+
 _KEEP_BONUS = 1.5  # [m] an assignment kept from the last cycle counts this much shorter
 _REACH_SPEED_SHARE = 0.6  # robots reach intercept points at this share of max_speed
 _REACH_MARGIN_S = 0.5  # [s] a robot must be at the point this long before the entrant
 _MIN_ADVANCE = 1.0  # [m] a robot sent to block heads at least this far toward its point
+_CLEAR_FACTOR = 1.5  # goals keep this many contact distances from entrants' predicted tracks
+_CLEAR_SAMPLES = 41  # points sampled along the way to the intercept

@@ -195,3 +195,33 @@ def test_check_rejects_driving_into_a_pedestrian_within_reach() -> None:
     away = toward.copy()
     away[np.asarray(structure.u_index)[0, :, 0]] = -0.5 * config.max_accel
     assert "toward pedestrian" not in finalize(structure, scene, away).reason
+
+
+def test_intervention_does_not_chase_an_entrant_already_inside() -> None:
+    """A pedestrian already in the zone cannot be blocked: the robot holds its post."""
+    config = mpc.MpcConfig(time_limit_s=0.0)
+    robots = [[9.0, 3.0]]
+    inputs, samples = _intervention_inputs(config, robots, [[11.0, 0.0]], [[0.3, 0.0]])
+    decision = decide_mode(config, inputs, samples, (int(samples.ids[0]),))
+    assert decision.assignment == (-1,)
+    assert np.allclose(decision.paths[0][-1], robots[0])
+    assert decision.urgency == pytest.approx(1.0)  # the intrusion still lowers the bound
+
+
+def test_intervention_late_robot_keeps_out_of_a_fast_entrants_way() -> None:
+    """A robot that cannot reach the intercept point in time stops short of the entrant's path.
+
+    The entrant walks along y = 0 at 2.3 m/s into the zone's left face; its intercept point is
+    (9, 0), just ahead of it. The robot, 1.2 m off the path, still moves toward the point but
+    its goal keeps more than a contact distance (plus margin) from the path.
+    """
+    config = mpc.MpcConfig(time_limit_s=0.0)
+    robot = np.array([8.0, 1.2])
+    inputs, samples = _intervention_inputs(config, [robot], [[5.0, 0.0]], [[2.3, 0.0]])
+    decision = decide_mode(config, inputs, samples)
+    assert decision.assignment == (int(samples.ids[0]),)
+    goal = decision.paths[0][-1]
+    contact = config.robot_radius + config.pedestrian_radius + config.safety_margin
+    assert abs(goal[1]) >= contact  # the path is the line y = 0 for x in [5, 14.2]
+    assert np.dot(goal - robot, np.array([9.0, 0.0]) - robot) > 0.0  # still moves to block
+    assert np.linalg.norm(goal - robot) > 0.1
