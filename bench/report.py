@@ -230,6 +230,47 @@ SUMMARY_COLUMNS = (
 )
 
 
+def _percent(value, digits: int, suffix: str) -> str:
+    return "-" if value is None else f"{100 * value:.{digits}f}{suffix}"
+
+
+def _summary_cells(planner: str, s: dict, *, percent: str, cycle_keys: tuple[str, ...]) -> dict:
+    """Every table cell of one planner's summary, by column; each table picks its columns.
+
+    ``percent`` is the suffix of percentages (" %" in Markdown, "%" in the terminal) and
+    ``cycle_keys`` the cycle-time percentiles shown.
+    """
+    cycle = s["cycle_ms"]
+    return {
+        "planner": planner,
+        "episodes": str(s["episodes"]),
+        "success": _percent(s["success_rate"], 0, percent),
+        "collisions": f"{s['collisions_pedestrian']['robot_caused']}/"
+        f"{s['collisions_pedestrian']['pedestrian_caused']}",
+        "robot_robot": str(s["collisions_robot"]),
+        "min_distance": _fmt(s["min_distance_m"]),
+        "time_to_goal": _fmt(s["time_to_goal_s"], 1),
+        "additional_time": _fmt(s["additional_time_pct"], 1, percent),
+        "path_length": _fmt(s["path_length_m"], 1),
+        "intrusions": str(s["intrusions"]),
+        "avoided": _fmt(s["intrusions_avoided"]),
+        "coverage": _percent(s["coverage"], 0, percent),
+        "personal_space": str(s["personal_space_intrusions"]["personal"]),
+        "s_min_realised": _fmt(s["s_realised_min"], 3),
+        "s_ok": _percent(s["s_min_satisfied_fraction"], 1, percent),
+        "cycle": "-" if cycle["p50"] is None else "/".join(_fmt(cycle[k], 1) for k in cycle_keys),
+        "fallbacks": str(s["fallbacks"]),
+        "realtime": _fmt(s["realtime_factor"], 0),
+    }
+
+
+_MARKDOWN_CELLS = (
+    "planner", "episodes", "success", "collisions", "robot_robot", "min_distance",
+    "time_to_goal", "additional_time", "path_length", "intrusions", "avoided", "coverage",
+    "personal_space", "s_min_realised", "s_ok", "cycle", "fallbacks", "realtime",
+)  # fmt: skip
+
+
 def format_summary_table(summary: dict) -> str:
     """The summary as a GitHub-flavoured Markdown table."""
     lines = [
@@ -237,36 +278,8 @@ def format_summary_table(summary: dict) -> str:
         "|" + "|".join("---" for _ in SUMMARY_COLUMNS) + "|",
     ]
     for planner, s in summary.items():
-        cycle = s["cycle_ms"]
-        cycle_text = (
-            "-"
-            if cycle["p50"] is None
-            else "/".join(_fmt(cycle[k], 1) for k in ("p50", "p95", "p99", "max"))
-        )
-        row = [
-            planner,
-            str(s["episodes"]),
-            "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.0f} %",
-            f"{s['collisions_pedestrian']['robot_caused']}/"
-            f"{s['collisions_pedestrian']['pedestrian_caused']}",
-            str(s["collisions_robot"]),
-            _fmt(s["min_distance_m"]),
-            _fmt(s["time_to_goal_s"], 1),
-            _fmt(s["additional_time_pct"], 1, " %"),
-            _fmt(s["path_length_m"], 1),
-            str(s["intrusions"]),
-            _fmt(s["intrusions_avoided"]),
-            "-" if s["coverage"] is None else f"{100 * s['coverage']:.0f} %",
-            str(s["personal_space_intrusions"]["personal"]),
-            _fmt(s["s_realised_min"], 3),
-            "-"
-            if s["s_min_satisfied_fraction"] is None
-            else f"{100 * s['s_min_satisfied_fraction']:.1f} %",
-            cycle_text,
-            str(s["fallbacks"]),
-            _fmt(s["realtime_factor"], 0),
-        ]
-        lines.append("| " + " | ".join(row) + " |")
+        cells = _summary_cells(planner, s, percent=" %", cycle_keys=("p50", "p95", "p99", "max"))
+        lines.append("| " + " | ".join(cells[name] for name in _MARKDOWN_CELLS) + " |")
     return "\n".join(lines)
 
 
@@ -675,36 +688,19 @@ TEXT_COLUMNS = (
 )
 
 
+_TEXT_CELLS = (
+    "planner", "episodes", "success", "collisions", "robot_robot", "min_distance",
+    "time_to_goal", "additional_time", "intrusions", "avoided", "personal_space",
+    "s_min_realised", "s_ok", "cycle", "fallbacks", "realtime",
+)  # fmt: skip
+
+
 def format_text_table(summary: dict) -> str:
     """The summary as an aligned plain-text table for a terminal (with a legend line)."""
     rows = [[short for short, _ in TEXT_COLUMNS]]
     for planner, s in summary.items():
-        cycle = s["cycle_ms"]
-        rows.append(
-            [
-                planner,
-                str(s["episodes"]),
-                "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.0f}%",
-                f"{s['collisions_pedestrian']['robot_caused']}/"
-                f"{s['collisions_pedestrian']['pedestrian_caused']}",
-                str(s["collisions_robot"]),
-                _fmt(s["min_distance_m"]),
-                _fmt(s["time_to_goal_s"], 1),
-                _fmt(s["additional_time_pct"], 1, "%"),
-                str(s["intrusions"]),
-                _fmt(s["intrusions_avoided"]),
-                str(s["personal_space_intrusions"]["personal"]),
-                _fmt(s["s_realised_min"], 3),
-                "-"
-                if s["s_min_satisfied_fraction"] is None
-                else f"{100 * s['s_min_satisfied_fraction']:.1f}%",
-                "-"
-                if cycle["p50"] is None
-                else "/".join(_fmt(cycle[k], 1) for k in ("p50", "p95", "max")),
-                str(s["fallbacks"]),
-                _fmt(s["realtime_factor"], 0),
-            ]
-        )
+        cells = _summary_cells(planner, s, percent="%", cycle_keys=("p50", "p95", "max"))
+        rows.append([cells[name] for name in _TEXT_CELLS])
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     lines = [
         "  ".join(
