@@ -15,74 +15,23 @@ def _openssl(*args, cwd):
     subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=60)
 
 
+def _self_signed_ca(name, cwd):
+    """``<name>.key`` and ``<name>.pem``: a self-signed CA valid for two days."""
+    _openssl(*f"req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN={name}".split(),
+             "-keyout", f"{name}.key", "-out", f"{name}.pem", cwd=cwd)  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def certificates(tmp_path_factory):
     """A private CA and a server certificate for 127.0.0.1 / localhost signed by it."""
     folder = tmp_path_factory.mktemp("tls")
-    _openssl(
-        "req",
-        "-x509",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-days",
-        "2",
-        "-subj",
-        "/CN=sinav-test-ca",
-        "-keyout",
-        "ca.key",
-        "-out",
-        "ca.pem",
-        cwd=folder,
-    )
-    _openssl(
-        "req",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-subj",
-        "/CN=planner",
-        "-keyout",
-        "planner.key",
-        "-out",
-        "planner.csr",
-        cwd=folder,
-    )
+    _self_signed_ca("ca", folder)
+    _openssl(*"req -newkey rsa:2048 -nodes -subj /CN=planner".split(),
+             "-keyout", "planner.key", "-out", "planner.csr", cwd=folder)  # fmt: skip
     (folder / "san.ext").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
-    _openssl(
-        "x509",
-        "-req",
-        "-in",
-        "planner.csr",
-        "-CA",
-        "ca.pem",
-        "-CAkey",
-        "ca.key",
-        "-CAcreateserial",
-        "-days",
-        "2",
-        "-extfile",
-        "san.ext",
-        "-out",
-        "planner.pem",
-        cwd=folder,
-    )
-    _openssl(
-        "req",
-        "-x509",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-days",
-        "2",
-        "-subj",
-        "/CN=other-ca",
-        "-keyout",
-        "other.key",
-        "-out",
-        "other.pem",
-        cwd=folder,
-    )
+    _openssl(*"x509 -req -in planner.csr -CA ca.pem -CAkey ca.key -CAcreateserial".split(),
+             *"-days 2 -extfile san.ext -out planner.pem".split(), cwd=folder)  # fmt: skip
+    _self_signed_ca("other", folder)
     return folder
 
 
