@@ -3,14 +3,18 @@
 Usage: ``python -m bench.bench_cycle [--quick] [--json PATH] [--cycles N] [--ipopt-cycles N]
 [--solvers osqp,piqp,...] [--budget-s S] [--model unicycle]``.
 
-Each case runs a closed loop (the robots follow the first step of every plan; pedestrians walk
-two counter-flows at constant velocity through the robots' corridor at about 0.1 per m^2, and
-the prediction is their constant-velocity extrapolation) and times whole ``Planner.plan``
-calls, the first (cold set-up) cycle excluded. It reports median, p95 and p99 [ms] and the
+Each case runs a closed loop with OSQP (the robots follow the first step of every plan;
+pedestrians walk two counter-flows at constant velocity through the robots' corridor at about
+0.1 per m^2, and the prediction is their constant-velocity extrapolation) and times whole
+``Planner.plan`` calls, the first (cold set-up) cycle excluded. The other backends are timed
+on exactly the inputs of that run: the robot states OSQP's loop visited, cycle by cycle, each
+backend warm-started from its own previous plan. It reports median, p95 and p99 [ms] and the
 share of fallback plans for robots in {1, 3, 6}, pedestrians in {10, 50, 200}, horizons in
-{10, 20, 30}, for OSQP, the installed qpsolvers backends and the IPOPT reference (whose
-repetitions are capped). The goal case is 3 robots, 50 pedestrians, horizon 20 at dt 0.2 s:
-OSQP median <= 5 ms, p99 <= 15 ms and >= 20x faster than IPOPT on the same cases.
+{10, 20, 30}, for OSQP, the installed qpsolvers backends and the IPOPT reference. The speed-up
+over IPOPT compares medians over the cycles both ran (slow backends stop at the per-case
+budget, so only the first cycles of a case may be compared). The goal case is 3 robots,
+50 pedestrians, horizon 20 at dt 0.2 s: OSQP median <= 5 ms, p99 <= 15 ms and >= 20x faster
+than IPOPT on the same cases.
 """
 
 from __future__ import annotations
@@ -78,11 +82,16 @@ def run_case(
     cycles: int,
     budget_s: float = 60.0,
     model: mpc.RobotModel = mpc.RobotModel.DOUBLE_INTEGRATOR,
+    states: list[tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> dict:
-    """Closed-loop timing of one case; returns the case's JSON record.
+    """Timing of one case; returns the case's JSON record.
 
-    Stops early once ``budget_s`` seconds were spent (after at least 3 timed cycles), so slow
-    backends on large cases do not stall the grid; ``cycles`` in the record says how many ran.
+    Without ``states`` the robots follow their plans (closed loop) and the record's
+    ``states`` lists the (positions, velocities) of every cycle; with ``states`` (from such
+    a record) the robots are put on those states instead, so that another backend plans on
+    exactly the same inputs. Stops early once ``budget_s`` seconds were spent (after at
+    least 3 timed cycles), so slow backends on large cases do not stall the grid;
+    ``cycles`` in the record says how many ran and ``cycle_ms`` lists their times.
     """
     config = mpc.MpcConfig(
         model=model,
@@ -96,13 +105,18 @@ def run_case(
     build_ms = (time.perf_counter() - build_start) * 1e3
     pos, vel = start.copy(), np.zeros_like(start)
     totals, fallbacks, iterations, solve = [], 0, [], []
+    visited: list[tuple[np.ndarray, np.ndarray]] = []
     first_ms = float("nan")
     case_start = time.perf_counter()
+    cycles = cycles if states is None else min(cycles, len(states) - 1)
     for k in range(cycles + 1):
         if k > 3 and time.perf_counter() - case_start > budget_s:
             break
+        if states is not None:
+            pos, vel = states[k]
+        visited.append((pos, vel))
         t = k * config.dt
-        states = mpc.RobotStates(positions=pos, velocities=vel, stamp=t)
+        robot_states = mpc.RobotStates(positions=pos, velocities=vel, stamp=t)
         crowd = PredictedCrowd.constant_velocity(
             positions=peds + t * ped_vel,
             velocities=ped_vel,
@@ -112,7 +126,7 @@ def run_case(
             position_std=0.1,
         )
         began = time.perf_counter()
-        plan = planner.plan(states, crowd, goals, s_min=0.6)
+        plan = planner.plan(robot_states, crowd, goals, s_min=0.6)
         elapsed = (time.perf_counter() - began) * 1e3
         if k == 0:
             first_ms = elapsed
@@ -141,25 +155,31 @@ def run_case(
         "build_ms": build_ms,
         "variables": planner.structure.n,
         "constraints": planner.structure.m,
+        "cycle_ms": [float(v) for v in values],
+        "states": visited,
     }
 
 
 def speedups(cases: list[dict]) -> list[dict]:
-    """OSQP vs IPOPT median ratio on the cases both ran (measured in this run)."""
+    """OSQP vs IPOPT median ratio over the cycles both ran (same inputs, this run)."""
     by_key = {(c["robots"], c["pedestrians"], c["horizon"], c["solver"]): c for c in cases}
     out = []
     for (robots, peds, horizon, solver), case in sorted(by_key.items()):
         if solver != "osqp" or (robots, peds, horizon, "ipopt") not in by_key:
             continue
         ipopt = by_key[(robots, peds, horizon, "ipopt")]
+        common = min(len(case["cycle_ms"]), len(ipopt["cycle_ms"]))
+        osqp_ms = float(np.median(case["cycle_ms"][:common]))
+        ipopt_ms = float(np.median(ipopt["cycle_ms"][:common]))
         out.append(
             {
                 "robots": robots,
                 "pedestrians": peds,
                 "horizon": horizon,
-                "osqp_median_ms": case["median_ms"],
-                "ipopt_median_ms": ipopt["median_ms"],
-                "speedup": ipopt["median_ms"] / case["median_ms"],
+                "cycles": common,
+                "osqp_median_ms": osqp_ms,
+                "ipopt_median_ms": ipopt_ms,
+                "speedup": ipopt_ms / osqp_ms,
             }
         )
     return out
@@ -174,7 +194,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="write results here")
     parser.add_argument("--cycles", type=int, default=None, help="timed cycles per QP case")
     parser.add_argument(
-        "--ipopt-cycles", type=int, default=None, help="timed cycles per IPOPT case"
+        "--ipopt-cycles",
+        type=int,
+        default=None,
+        help="timed cycles per IPOPT case (default: --cycles)",
     )
     parser.add_argument("--solvers", default=None, help="comma-separated subset of backends")
     parser.add_argument("--budget-s", type=float, default=30.0, help="wall-clock cap per case [s]")
@@ -186,8 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     peds = QUICK_PEDESTRIANS if args.quick else PEDESTRIANS
     horizons = QUICK_HORIZONS if args.quick else HORIZONS
     cycles = args.cycles or (40 if args.quick else 100)
-    ipopt_cycles = args.ipopt_cycles or (3 if args.quick else 5)
+    ipopt_cycles = args.ipopt_cycles or cycles
     solvers = backends() if args.solvers is None else args.solvers.split(",")
+    if "osqp" in solvers:
+        solvers = ["osqp", *(name for name in solvers if name != "osqp")]
     cases = []
     header = ("robots", "peds", "N", "solver", "median", "p95", "p99", "fallback", "iters")
     widths = (6, 5, 3, 9, 8, 8, 8, 8, 6)
@@ -195,11 +220,15 @@ def main(argv: list[str] | None = None) -> int:
     for m in robots:
         for p in peds:
             for n in horizons:
+                visited = None  # the states of OSQP's closed loop, replayed for the others
                 for solver in solvers:
                     count = ipopt_cycles if solver == "ipopt" else cycles
                     case = run_case(
-                        m, p, n, solver, count, args.budget_s, mpc.RobotModel(args.model)
+                        m, p, n, solver, count, args.budget_s, mpc.RobotModel(args.model), visited
                     )
+                    if solver == "osqp":
+                        visited = case["states"]
+                    del case["states"]
                     cases.append(case)
                     print(
                         f"{m:>6} {p:>5} {n:>3} {solver:>9} {case['median_ms']:>8.2f} "
