@@ -32,9 +32,10 @@ from mpc.problem import CycleScene
 from mpc.structure import QpStructure
 from mpc.types import MpcConfig, RobotModel
 
-__all__ = ["CheckedPlan", "exact_caps", "finalize", "realised_rollout"]
+__all__ = ["CheckedPlan", "exact_caps", "finalize", "realised_rollout", "turn_angles"]
 
 _SLACK_TOLERANCE = 5e-3  # [m]: solver-tolerance-sized slack is not reported as use
+_TURN_TOLERANCE = 1e-9  # [rad] on the turn per step of the realised plan
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -62,10 +63,14 @@ def realised_rollout(
 
     Double integrator: accelerations longer than ``max_accel`` are scaled back, then any new
     velocity beyond ``max_speed`` is projected onto the speed disc (the acceleration that
-    results is no longer). Unicycle: forward acceleration within
-    ``[-min(a_max, v/dt), min(a_max, (v_max - v)/dt)]`` (no reversing, no overspeed) and yaw
-    rate within ``min(max_yaw_rate, max_curvature * v)``. A solver within tolerance moves by
-    about its tolerance; the result is exactly within the limits.
+    results is no longer), then, if the velocity direction turns by more than
+    ``max_yaw_rate * dt`` in a step that starts at ``|v_k| >= turn_free_speed``, the
+    velocities are re-tracked step by step with each such ``v_{k+1}`` rotated toward the
+    direction of ``v_k`` (its length kept) and the controls recomputed (see
+    :func:`_turn_limited`: neither acceleration nor speed grows). Unicycle: forward
+    acceleration within ``[-min(a_max, v/dt), min(a_max, (v_max - v)/dt)]`` (no reversing,
+    no overspeed) and yaw rate within ``min(max_yaw_rate, max_curvature * v)``. A solver
+    within tolerance moves by about its tolerance; the result is exactly within the limits.
 
     ``speed_limit`` (default ``max_speed``) lowers the speed disc, e.g. to the largest
     ``pref_speed`` the invisibility bound allows.
@@ -87,12 +92,22 @@ def realised_rollout(
         states = rollout(config.model, dt, x0, controls)
         limit = config.max_speed if speed_limit is None else min(speed_limit, config.max_speed)
         speeds = np.linalg.norm(states[:, 1:, 2:], axis=-1)
-        if np.max(speeds) <= limit:
+        if np.max(speeds) > limit:
+            # Project every planned velocity onto the speed disc; the projection is
+            # non-expansive and keeps the (inside) current velocity, so no acceleration grows.
+            velocities = states[:, :, 2:].copy()
+            velocities[:, 1:] *= np.minimum(1.0, limit / np.maximum(speeds, 1e-300))[..., None]
+            controls = np.diff(velocities, axis=1) / dt
+            states = rollout(config.model, dt, x0, controls)
+        if not config.limits_turns:
             return states, controls
-        # Project every planned velocity onto the speed disc; the projection is non-expansive
-        # and keeps the (inside) current velocity, so no acceleration grows.
-        velocities = states[:, :, 2:].copy()
-        velocities[:, 1:] *= np.minimum(1.0, limit / np.maximum(speeds, 1e-300))[..., None]
+        velocities = states[:, :, 2:]
+        angles, active = turn_angles(config, velocities, eager=True)
+        over = active & (np.abs(angles) > config.max_turn_per_step)
+        if not np.any(over):
+            return states, controls
+        first = np.where(over.any(axis=1), np.argmax(over, axis=1), -1)
+        velocities = _turn_limited(config, velocities, limit, first)
         controls = np.diff(velocities, axis=1) / dt
         return rollout(config.model, dt, x0, controls), controls
     limit = config.max_speed if speed_limit is None else min(speed_limit, config.max_speed)
@@ -108,6 +123,95 @@ def realised_rollout(
         states[:, k + 1] = step(config.model, dt, states[:, k], controls[:, k])
         states[:, k + 1, 3] = np.maximum(states[:, k + 1, 3], 0.0)
     return states, controls
+
+
+_EAGER = 1.0 - 1e-9  # the clamp treats speeds this close below turn_free_speed as bound
+
+
+def turn_angles(
+    config: MpcConfig, velocities: np.ndarray, *, eager: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Signed turn of the velocity direction per step, and where the turn-rate limit binds.
+
+    Parameters
+    ----------
+    config : MpcConfig
+        ``turn_free_speed``.
+    velocities : ndarray, shape (M, N + 1, 2)
+        Double-integrator velocities [m/s], index 0 the current one.
+    eager : bool
+        Count speeds within a relative 1e-9 below ``turn_free_speed`` as bound (the clamp
+        uses it so that rounding never leaves a step the check sees as bound unclamped).
+
+    Returns
+    -------
+    angles : ndarray, shape (M, N)
+        Counter-clockwise angle from ``v_k`` to ``v_{k+1}`` in [-pi, pi] [rad] (0 when either
+        is zero).
+    active : ndarray of bool, shape (M, N)
+        ``|v_k| >= turn_free_speed``: the limit ``|angle| <= max_yaw_rate dt`` applies.
+    """
+    before, after = velocities[:, :-1], velocities[:, 1:]
+    cross = before[..., 0] * after[..., 1] - before[..., 1] * after[..., 0]
+    dot = np.einsum("mki,mki->mk", before, after)
+    threshold = config.turn_free_speed * (_EAGER if eager else 1.0)
+    active = np.linalg.norm(before, axis=-1) >= threshold
+    return np.arctan2(cross, dot), active
+
+
+def _turn_limited(
+    config: MpcConfig, velocities: np.ndarray, limit: float, first: np.ndarray
+) -> np.ndarray:
+    """Velocities (M, N + 1, 2) that follow ``velocities`` within all three DI limits.
+
+    Step by step from the current velocity ``w_k = velocities[:, k]`` (already within the
+    acceleration and speed limits): the new velocity moves from the previous realised one
+    toward ``w_{k+1}``, by at most ``max_accel dt``, projected onto the speed disc of radius
+    ``limit`` if outside it (only possible from a current velocity above the limit); then,
+    at a step with ``|v_k| >= turn_free_speed``, it is rotated toward the direction of
+    ``v_k`` until the turn is exactly ``theta = max_yaw_rate dt``, keeping its length.
+
+    Rotation keeps the speed, and it never lengthens the acceleration: with
+    ``|v_{k+1}|`` and ``|v_k|`` fixed, ``|v_{k+1} - v_k|^2 = |v_{k+1}|^2 + |v_k|^2
+    - 2 |v_{k+1}| |v_k| cos(phi)`` grows with the angle ``phi`` in [0, pi], which the rotation
+    only lowers (to ``theta``). Moving toward ``w_{k+1}`` keeps the speed within ``limit``
+    because the segment between two points of the disc stays in it. Up to a robot's first
+    clamped step ``first[i]`` the result is ``velocities`` itself (nothing to change there),
+    so only robots with ``first >= 0`` are re-tracked, from that step on (scalar loop: a
+    handful of robots and steps, where numpy's per-call cost would dominate).
+    """
+    dt, theta = config.dt, config.max_turn_per_step
+    step_limit = config.max_accel * dt
+    threshold = config.turn_free_speed * _EAGER
+    cos_t, sin_t = math.cos(theta), math.sin(theta)
+    out = np.array(velocities, dtype=np.float64, copy=True)
+    for i in np.flatnonzero(first >= 0):
+        start = int(first[i])
+        targets = velocities[i].tolist()
+        vx, vy = targets[start]
+        track = []
+        for tx, ty in targets[start + 1 :]:
+            cx, cy = tx - vx, ty - vy
+            length = math.hypot(cx, cy)
+            if length > step_limit:
+                cx, cy = cx * (step_limit / length), cy * (step_limit / length)
+            nx, ny = vx + cx, vy + cy
+            speed = math.hypot(nx, ny)
+            if speed > limit:
+                nx, ny = nx * (limit / speed), ny * (limit / speed)
+            base = math.hypot(vx, vy)
+            if base >= threshold:
+                angle = math.atan2(vx * ny - vy * nx, vx * nx + vy * ny)
+                if abs(angle) > theta:
+                    radius = math.hypot(nx, ny)
+                    dx, dy = vx / base, vy / base
+                    side = sin_t if angle > 0.0 else -sin_t
+                    nx = radius * (cos_t * dx - side * dy)
+                    ny = radius * (cos_t * dy + side * dx)
+            track.append((nx, ny))
+            vx, vy = nx, ny
+        out[i, start + 1 :] = track
+    return out
 
 
 def planned_speeds(config: MpcConfig, states: np.ndarray) -> np.ndarray:
@@ -299,6 +403,15 @@ def finalize(structure: QpStructure, scene: CycleScene, solution: np.ndarray) ->
         accel = float(np.max(np.linalg.norm(controls, axis=-1)))
         if accel > config.max_accel * (1.0 + 1e-9):
             return reject(f"acceleration {accel:.4f} m/s^2 above {config.max_accel}")
+        if config.limits_turns:
+            angles, active = turn_angles(config, states[:, :, 2:])
+            turn = float(np.max(np.abs(angles[active]), initial=0.0))
+            if turn > config.max_turn_per_step + _TURN_TOLERANCE:
+                return reject(
+                    f"turn rate above the limit: velocity direction turns {turn:.4f} rad in "
+                    f"one step at >= {config.turn_free_speed} m/s "
+                    f"(limit {config.max_turn_per_step:.4f})"
+                )
     else:
         if float(np.max(np.abs(controls[..., 1]))) > config.max_yaw_rate * (1.0 + 1e-9):
             return reject("yaw rate above the limit")

@@ -486,7 +486,11 @@ class Planner:
             headings[:, 0] = robots.headings
             first_speed = speed[:, 1]
             delta = np.angle(np.exp(1j * (headings[:, 1] - headings[:, 0])))
-            twist = np.stack([first_speed, delta / config.dt], axis=1)
+            # With the limit on, at >= turn_free_speed the checked plan already turns within
+            # max_yaw_rate (the clip only removes rounding); otherwise the holonomic robot's
+            # direction is free and the diff-drive view gets the clipped turn toward it.
+            limit = config.max_yaw_rate
+            twist = np.stack([first_speed, np.clip(delta / config.dt, -limit, limit)], axis=1)
         else:
             positions = states[:, :, :2]
             headings = states[:, :, 2]

@@ -35,7 +35,15 @@ from mpc.structure import QpStructure
 from mpc.types import MpcConfig, RobotModel, RobotStates
 from prediction import PredictedCrowd
 
-__all__ = ["CrowdSamples", "CycleData", "CycleScene", "assemble", "crowd_at", "initial_state"]
+__all__ = [
+    "CrowdSamples",
+    "CycleData",
+    "CycleScene",
+    "assemble",
+    "crowd_at",
+    "initial_state",
+    "turn_rows",
+]
 
 _SPAN = edm.UPPER - edm.LOWER
 
@@ -344,6 +352,95 @@ def inflation_factors(
     return np.minimum(1.0, start[:, None, :] + growth[None, :, None])
 
 
+def turn_rows(
+    config: MpcConfig,
+    x0: np.ndarray,
+    lin_velocities: np.ndarray,
+    reference_velocities: np.ndarray,
+    tangent: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    r"""Coefficients and upper bounds of the double integrator's turn-rate rows.
+
+    The exact limit: at a step whose speed is ``|v_k| >= c`` (``turn_free_speed``) the
+    direction of ``v_{k+1} = v_k + dt u_k`` is within ``theta = max_yaw_rate dt`` of the
+    direction of ``v_k``. For ``theta < pi/2`` that is the cone
+    ``|v_k x v_{k+1}| <= tan(theta) v_k . v_{k+1}``, and as
+    ``v_k x v_{k+1} = dt v_k x u_k = dt |v_k| n(v_k) . u_k`` (``n`` the left normal of the
+    unit direction ``d``), dividing by ``dt |v_k|``:
+
+    .. math:: |n(v_k)^T u_k| \le \frac{\tan\theta}{dt}\, d(v_k)^T v_{k+1}
+
+    The lateral acceleration is bounded by the forward speed *after* the step, so braking
+    hard does not let the direction swing. The rows freeze the direction at the
+    linearisation velocity ``vbar_k`` (the measured velocity for k = 0, the linearisation
+    rollout's for k >= 1), ``d_k = vbar_k / |vbar_k|``, ``n_k = (-d_k,y, d_k,x)``:
+
+    .. math:: \pm n_k^T u_k - \frac{\tan\theta}{dt}\, d_k^T v_{k+1} \le e_k
+              \quad [m/s^2]
+
+    with ``tan(theta)`` from ``QpStructure.turn_tangent`` (the cone half-angle capped below
+    pi/2). At k = 0 the direction is the measured one, so the first step's rows are exact
+    (``e_0 = 0``). Rows where ``|vbar_k| < c`` are unused (zero coefficients, infinite
+    bound): there the direction of travel is free.
+
+    Feasibility without slack: ``e_k >= 0`` is the least allowance with which the straight
+    braking trajectory ``v_k = s_k d_0``, ``s_k = max(|v_0| - k a_b dt, 0)``
+    (``a_b = braking_accel``, the braking plan, inside the acceleration polygon and never
+    faster than ``v_0``) satisfies the rows:
+    ``e_k = max(0, (s_k - s_{k+1})/dt |n_k^T d_0| - tan(theta)/dt s_{k+1} d_k^T d_0)``.
+    So the rows never make a QP infeasible in which braking is feasible. The allowance is
+    zero where the linearisation runs straight on (``d_k = d_0``) and once the braking
+    trajectory is at rest (``u = 0, v = 0`` meets the rows); it loosens only rows whose
+    linearisation direction has turned away from the current one, and the published plan is
+    clamped to the exact limit anyway (:func:`mpc.check.realised_rollout`).
+
+    Parameters
+    ----------
+    config : MpcConfig
+        Limits and step.
+    x0 : ndarray, shape (M, 4)
+        Measured double-integrator states (world position [m], velocity [m/s]).
+    lin_velocities : ndarray, shape (M, N, 2)
+        Linearisation velocity before each control ``u_k`` [m/s] (index 0: measured).
+    reference_velocities : ndarray, shape (M, N, 2)
+        Reference velocities [m/s]; their direction stands in where ``|vbar_k|`` is tiny.
+    tangent : float
+        ``tan`` of the cone half-angle.
+
+    Returns
+    -------
+    values : ndarray, shape (M, N, 2, 4)
+        Row coefficients on ``(u_k x, u_k y, v_{k+1} x, v_{k+1} y)``, rows ``+`` then ``-``.
+    upper : ndarray, shape (M, N, 2)
+        Upper bounds ``e_k`` [m/s^2] (``inf`` for unused rows); the lower bounds are ``-inf``.
+    """
+    dt = config.dt
+    reference = _unit(reference_velocities, np.array([1.0, 0.0]))
+    direction = _unit(lin_velocities, reference)  # (M, N, 2)
+    normal = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)
+    active = np.linalg.norm(lin_velocities, axis=-1) >= config.turn_free_speed  # (M, N)
+    gain = tangent / dt
+    values = np.zeros(direction.shape[:2] + (2, 4))
+    values[:, :, 0, 0:2] = normal
+    values[:, :, 1, 0:2] = -normal
+    values[:, :, :, 2:4] = -gain * direction[:, :, None, :]
+    values *= active[:, :, None, None]
+    # allowance that keeps the straight braking trajectory feasible
+    speed0 = np.linalg.norm(x0[:, 2:], axis=-1)  # (M,)
+    heading0 = _unit(x0[:, 2:], reference[:, 0])  # (M, 2)
+    steps = direction.shape[1]
+    speeds = np.maximum(
+        speed0[:, None] - config.braking_accel * dt * np.arange(steps + 1)[None, :], 0.0
+    )  # (M, N + 1)
+    lateral = np.abs(np.einsum("mki,mi->mk", normal, heading0))
+    forward = np.einsum("mki,mi->mk", direction, heading0)
+    allowance = np.maximum(
+        (speeds[:, :-1] - speeds[:, 1:]) / dt * lateral - gain * speeds[:, 1:] * forward, 0.0
+    )
+    upper = np.where(active, allowance, np.inf)
+    return values, np.repeat(upper[:, :, None], 2, axis=2)
+
+
 def select_pedestrians(
     structure: QpStructure, scene: CycleScene, lin_positions: np.ndarray
 ) -> np.ndarray:
@@ -572,6 +669,17 @@ def assemble(
         values[..., 1] = np.sin(angles)
         values[..., 2] = structure.speed_ps_coefficient
         a_data[speed.entries] = values
+        if config.limits_turns:
+            turn = groups["turn"]
+            values, turn_upper = turn_rows(
+                config,
+                x0,
+                lin_states[:, :-1, 2:],
+                scene.reference_velocities,
+                structure.turn_tangent,
+            )
+            a_data[turn.entries] = values
+            upper[turn.rows] = turn_upper.ravel()
     else:
         # first yaw-rate bound includes the curvature limit at the measured speed
         yaw_rows = groups["yaw_box"].rows

@@ -7,6 +7,12 @@ Where the QP linearises, the NLP is exact:
   with ``n(p) = (p - m)/||p - m||``, instead of half-planes about the previous plan;
 * robots: ``||p_i - p_j|| + spread GC + s >= d0 + spread``;
 * speed and acceleration discs instead of inscribed polygons;
+* double-integrator turn rate: ``|v_k x v_{k+1}| <= tan(theta) v_k . v_{k+1}`` (the direction
+  of the velocity turns at most ``theta = max_yaw_rate dt`` per step, the cone half-angle
+  capped like the QP's, ``QpStructure.turn_tangent``) instead of rows with the direction
+  frozen at the linearisation velocity, on the steps where the QP's rows are active
+  (``|vbar_k| >= turn_free_speed``, passed as a mask) and without the QP's braking
+  allowance (braking straight on meets the exact form anyway);
 * entitativity: the exact ellipsoid ``||M (g - g_lo)|| <= (1 - s_bound) D`` instead of the
   inscribed polytope.
 
@@ -68,7 +74,8 @@ class IpoptBackend:
         p_obs = ca.SX.sym("obs", robots * steps * obstacle_slots * 3)  # normal x, y, rhs
         p_obs_mask = ca.SX.sym("obs_mask", robots * steps * obstacle_slots)
         p_radius = ca.SX.sym("ellipsoid_radius")
-        parameters = [p_q, p_x0, p_means, p_cov, p_mask, p_obs, p_obs_mask, p_radius]
+        p_turn = ca.SX.sym("turn_mask", robots * steps)  # 1 where the QP's turn rows are active
+        parameters = [p_q, p_x0, p_means, p_cov, p_mask, p_obs, p_obs_mask, p_radius, p_turn]
         self._parameter_sizes = [int(p.numel()) for p in parameters]
 
         P = ca.DM(st.P)
@@ -118,6 +125,12 @@ class IpoptBackend:
                     add(speed2 - ps**2, -np.inf, 0.0)
                     add(speed2, 0.0, config.max_speed**2)
                     add(ca.sumsqr(u), 0.0, config.max_accel**2)
+                    v_now, v_next = state(i, k)[2:4], x_next[2:4]
+                    cross = v_now[0] * v_next[1] - v_now[1] * v_next[0]
+                    forward = st.turn_tangent * ca.dot(v_now, v_next)
+                    turn_mask = p_turn[i * steps + k]
+                    add(turn_mask * (cross - forward), -np.inf, 0.0)
+                    add(turn_mask * (-cross - forward), -np.inf, 0.0)
                 position = x_next[0:2] - p_x0[i * STATE_SIZE : i * STATE_SIZE + 2]
                 absolute = x_next[0:2]
                 radius = z[int(st.g_index[1])]
@@ -201,6 +214,10 @@ class IpoptBackend:
             obs[..., 2] = np.where(active, rhs, 0.0)
             obs_mask = active.astype(np.float64)
         radius = (1.0 - scene.s_bound) * edm.INVISIBILITY_SCALE
+        turn_mask = np.zeros((robots, steps))
+        if "turn" in st.groups:
+            bounds = data.u[st.groups["turn"].rows].reshape(robots, steps, 2)
+            turn_mask = np.isfinite(bounds[..., 0]).astype(np.float64)
         parameters = np.concatenate(
             [
                 data.q,
@@ -211,6 +228,7 @@ class IpoptBackend:
                 obs.ravel(),
                 obs_mask.ravel(),
                 [radius],
+                turn_mask.ravel(),
             ]
         )
         self.loaded = {

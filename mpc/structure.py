@@ -29,6 +29,9 @@ rr          M(M-1)/2 N                                   ``n.(p_i - p_j) + c GC 
 speed       S M N (DI) or 2 M N (unicycle)               speed polygon under ``PS`` and the limit
 ctrl        S/2 M N (DI) or (2 M N + 2 M (N-1))          acceleration polygon / (a, omega) bounds
                                                          and ``|omega| <= kappa v``
+turn        2 M N (double integrator only)               ``+-n_k.u[k] - (tan(w dt)/dt) d_k.v[k+1]
+                                                         <= e_k``: turn-rate limit (see
+                                                         :func:`mpc.problem.turn_rows`)
 trust       M N (unicycle only)                          ``|heading - heading_lin| <= delta``
 region      F                                            ``A_edm g <= b(s_bound)`` (inscribed)
 gbox        4                                            bounds of g
@@ -42,6 +45,7 @@ assignment per group. ``P`` (cost Hessian, upper triangle) depends only on the w
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,6 +66,11 @@ _SPAN = edm.UPPER - edm.LOWER
 #: with it the exact-L1 property, is unchanged. Much smaller units (0.01) make ADMM crawl when
 #: a slack is really used (a 1 m violation is 100 units away from the warm start).
 SLACK_UNIT = 0.3
+#: Largest half-angle [rad] of the turn-rate cone in the QP (double integrator). The exact
+#: limit ``max_yaw_rate * dt`` may exceed it (up to pi, where it no longer binds); the QP's
+#: cone is then this narrower convex one, and the published plan is clamped to the exact
+#: limit by :func:`mpc.check.realised_rollout`.
+TURN_CONE_CAP = 1.4
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -106,6 +115,9 @@ class QpStructure:
         Metres of slack per unit of a slack variable (:data:`SLACK_UNIT`): a row's slack
         coefficient and a slack's cost coefficient carry this factor, and a solution's slack
         values are multiplied by it to read metres.
+    turn_tangent : float
+        ``tan`` of the half-angle of the QP's turn-rate cone,
+        ``min(max_yaw_rate dt, TURN_CONE_CAP)`` (double integrator).
     pairs : ndarray, shape (Q, 2)
         Robot pairs ``(i, j)``, i < j.
     P : scipy.sparse.csc_matrix
@@ -130,6 +142,7 @@ class QpStructure:
         unicycle = config.model is RobotModel.UNICYCLE
         self.unicycle = unicycle
         self.slack_unit = SLACK_UNIT
+        self.turn_tangent = math.tan(min(config.max_turn_per_step, TURN_CONE_CAP))
 
         # ---- variables
         offset = 0
@@ -255,6 +268,18 @@ class QpStructure:
             curv_cols = _stack_to((robots, steps - 1, 2), u[:, 1:, None, 1], x[:, :-1, None, 3])
             add("curv", np.repeat(curv_rows[..., None], 2, axis=-1), curv_cols, curv_rows.size)
             add("trust", cap_rows, x[:, :, 2], cap_rows.size)
+
+        if config.limits_turns:
+            # turn rows (i, k, side), entries (u[i,k] x, y, v[i,k+1] x, y): all per cycle
+            turn_rows = np.arange(robots * steps * 2).reshape(robots, steps, 2)
+            turn_cols = _stack_to(
+                (robots, steps, 2),
+                u[:, :, None, 0],
+                u[:, :, None, 1],
+                x[:, :, None, 2],
+                x[:, :, None, 3],
+            )
+            add("turn", np.repeat(turn_rows[..., None], 4, axis=-1), turn_cols, turn_rows.size)
 
         region_rows = np.repeat(np.arange(facets)[:, None], 4, axis=1)
         region_cols = np.broadcast_to(self.g_index, (facets, 4))

@@ -170,7 +170,17 @@ class MpcConfig:
         Acceleration limit [m/s^2] (double integrator: norm, by an inscribed polygon;
         unicycle: forward acceleration).
     max_yaw_rate : float
-        Turn-rate limit [rad/s] (unicycle; the double integrator's heading is not planned).
+        Turn-rate limit [rad/s]. Unicycle: bound on the yaw-rate control. Double integrator
+        with ``turn_free_speed`` set: bound on the rate at which the direction of the
+        velocity turns, ``|angle(v_k, v_{k+1})| <= max_yaw_rate * dt`` at every step whose
+        speed ``|v_k| >= turn_free_speed`` (the published plan meets it exactly).
+    turn_free_speed : float or None
+        Double integrator only. None (default): the direction of travel of a holonomic
+        robot is not rate-limited (an omnidirectional base need not turn to change
+        direction) and the QP has no turn rows. A speed [m/s] enables the limit: below it the
+        direction is free (the robot may start or sidestep in any direction), at or above it
+        the velocity direction turns at most ``max_yaw_rate``. For robots that must face
+        their direction of travel; it makes them less agile in crowds (see the README).
     max_curvature : float
         Unicycle only: ``|yaw rate| <= max_curvature * forward speed`` [1/m].
     max_pedestrian_slots : int
@@ -235,6 +245,7 @@ class MpcConfig:
     max_speed: float = 1.5
     max_accel: float = 1.5
     max_yaw_rate: float = 1.5
+    turn_free_speed: float | None = None
     max_curvature: float = 2.0
     max_pedestrian_slots: int = 8
     max_obstacle_slots: int = 2
@@ -269,6 +280,12 @@ class MpcConfig:
                     f"MpcConfig.model must be one of {names}; got {self.model!r}"
                 ) from None
         object.__setattr__(self, "horizon", _integer("MpcConfig.horizon", self.horizon, 2, 200))
+        if self.turn_free_speed is not None:
+            object.__setattr__(
+                self,
+                "turn_free_speed",
+                _positive("MpcConfig.turn_free_speed", self.turn_free_speed),
+            )
         for name in (
             "dt",
             "robot_radius",
@@ -367,6 +384,19 @@ class MpcConfig:
     def polygon_factor(self) -> float:
         """Apothem of the inscribed regular polygon of the unit disc, ``cos(pi / sides)``."""
         return math.cos(math.pi / self.polygon_sides)
+
+    @property
+    def max_turn_per_step(self) -> float:
+        """Largest turn of a double integrator's velocity direction per step [rad].
+
+        ``max_yaw_rate * dt``; it binds at steps whose speed is at least ``turn_free_speed``.
+        """
+        return self.max_yaw_rate * self.dt
+
+    @property
+    def limits_turns(self) -> bool:
+        """Whether a double integrator's direction of travel is rate-limited."""
+        return self.model is RobotModel.DOUBLE_INTEGRATOR and self.turn_free_speed is not None
 
     @property
     def braking_accel(self) -> float:
@@ -554,7 +584,14 @@ class Plan:
     velocity_commands : ndarray, shape (M, 2)
         World velocity setpoint for the first step, ``velocities[:, 1]`` [m/s].
     twist_commands : ndarray, shape (M, 2)
-        (forward speed [m/s], yaw rate [rad/s]) for the first step.
+        (forward speed [m/s], yaw rate [rad/s]) for the first step: the view of a
+        differential-drive consumer. Unicycle: the planned forward speed and yaw rate.
+        Double integrator: the speed of ``velocities[:, 1]`` and the turn of the heading
+        (velocity direction) over the first step divided by ``dt``, clipped to
+        ``+-max_yaw_rate``. With ``turn_free_speed`` set, at or above it the plan's velocity
+        direction already turns within that limit; otherwise (and below it) a holonomic
+        robot's direction of travel is free (it may start or sidestep in any direction), so
+        the yaw rate published there is only the clipped turn toward the new direction.
     g : GroupParams
         The published caps; the plan's speeds, reaction distance, personal-space offset and
         robot spacing stay within them.
