@@ -12,7 +12,7 @@ import numpy as np
 import edm
 from mpc.errors import ConfigError, ProblemShapeError
 from mpc.inputs import PlanInputs, validate_inputs
-from mpc.modes import decide_mode
+from mpc.modes import GuardState, decide_mode, yield_to_guards
 from mpc.problem import (
     CycleData,
     assemble,
@@ -79,6 +79,7 @@ class Planner:
         self._previous_y: np.ndarray | None = None
         self._previous_slots: np.ndarray | None = None
         self._assignment: tuple[int, ...] = ()
+        self._guard: GuardState | None = None
         self.last_data: CycleData | None = None
         self.last_scene = None
         if robot_count is not None:
@@ -102,6 +103,7 @@ class Planner:
         self._previous_y = None
         self._previous_slots = None
         self._assignment = ()
+        self._guard = None
 
     @property
     def structure(self) -> QpStructure | None:
@@ -253,9 +255,16 @@ class Planner:
         assert structure is not None
         robots = inputs.robots
         samples = crowd_at(inputs.crowd, stamp=robots.stamp, dt=config.dt, steps=config.horizon)
-        decision = decide_mode(config, inputs, samples, self._assignment)
+        decision = decide_mode(config, inputs, samples, self._assignment, self._guard)
         self._assignment = decision.assignment
+        self._guard = decision.guard
         s_bound = float(decision.s_bound)
+        standing = decision.holding
+        if standing is not None and standing.any():
+            # people stop for a guard in their way (see mpc.modes): plan with that prediction
+            samples = yield_to_guards(
+                samples, robots.positions[standing], config.collision_distance + _YIELD_ROOM
+            )
 
         def fallback(status: PlanStatus, reason: str, build: float, solve: float, **kw) -> Plan:
             self._previous_y = None
@@ -323,6 +332,8 @@ class Planner:
             g_nominal=decision.g_nominal,
             applied=applied,
             reference_speed=reference_speed,
+            standing=standing,
+            slow_near_people=inputs.mode == "intervention",
         )
         notes = []
         relaxed = relaxed_bound(structure, scene, inputs.s_min)
@@ -616,6 +627,7 @@ def _unicycle_speed_floor(
 
 
 _LIN_SPEED_FLOOR = 0.3  # [m/s]
+_YIELD_ROOM = 0.1  # [m] beyond contact distance where a yielding pedestrian is predicted to stop
 _EVASION_RANGE = 3.0  # [m]
 
 

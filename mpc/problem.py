@@ -150,6 +150,8 @@ class CycleScene:
     g_nominal: np.ndarray  # (4,)
     applied: np.ndarray  # (M, 2) previous applied control
     candidates: np.ndarray  # (M, P) bool: pedestrian within the selection radius now
+    standing: np.ndarray  # (M,) bool: robot stands guard (pedestrian rows at contact distance)
+    slow_near_people: bool  # speed capped near predicted pedestrians (proximity_speed_caps)
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -192,8 +194,16 @@ def make_scene(
     g_nominal: np.ndarray,
     applied: np.ndarray,
     reference_speed: float,
+    standing: np.ndarray | None = None,
+    slow_near_people: bool = False,
 ) -> CycleScene:
-    """Scene quantities of a cycle: state, resampled crowd, references, obstacle edges, g box."""
+    """Scene quantities of a cycle: state, resampled crowd, references, obstacle edges, g box.
+
+    ``standing`` (M,) marks robots that stand guard (intervention, see
+    :func:`mpc.modes.decide_mode`): their pedestrian rows keep contact distance only.
+    ``slow_near_people`` caps the speed near predicted pedestrians
+    (:func:`proximity_speed_caps`).
+    """
     steps, dt = config.horizon, config.dt
     x0 = initial_state(robots, config.model)
     refs = np.empty((robots.count, steps, 2))
@@ -247,6 +257,12 @@ def make_scene(
         g_nominal=np.clip(g_nominal, g_lower, g_upper),
         applied=applied,
         candidates=candidates,
+        standing=(
+            np.zeros(robots.count, dtype=bool)
+            if standing is None
+            else np.asarray(standing, dtype=bool).reshape(robots.count)
+        ),
+        slow_near_people=bool(slow_near_people),
     )
 
 
@@ -313,6 +329,8 @@ def _pass_by(
 
 _PHYSICAL_TOLERANCE = 0.02  # [m] kept beyond body contact when the margins are dropped
 _INFLATION_RECOVERY_S = 1.0  # [s] dropped margins come back linearly over this time
+_GUARD_CLOSING = 0.05  # [m/s] a guard closing in on a pedestrian faster keeps the margins
+_CAP_ROOM = 0.05  # [m/s] a proximity cap stays this far above the braking profile
 
 
 def inflation_factors(
@@ -332,7 +350,8 @@ def inflation_factors(
     collision. For such a pedestrian the inflation starts at what the current gap allows
     (down to the physical minimum, contact distance + 2 cm) and grows back to the full
     margins over ``_INFLATION_RECOVERY_S``. Contact itself is never relaxed, and the plan is
-    still checked against contact by :func:`mpc.check.finalize`.
+    still checked against contact by :func:`mpc.check.finalize`. Robots that stand guard get
+    ``alpha = 0`` on some rows as well (:func:`guard_factors`).
 
     Parameters
     ----------
@@ -350,6 +369,85 @@ def inflation_factors(
     steps = covariances.shape[1]
     growth = config.dt * np.arange(1, steps + 1) / _INFLATION_RECOVERY_S  # (N,)
     return np.minimum(1.0, start[:, None, :] + growth[None, :, None])
+
+
+def proximity_speed_caps(config: MpcConfig, scene: CycleScene, lin_pos: np.ndarray) -> np.ndarray:
+    """Speed caps (M, N) [m/s] from the gap to the nearest predicted pedestrian.
+
+    ``near_speed + near_speed_gain * (gap - contact distance)`` with the gap measured from the
+    linearisation trajectory's position at each step to the pedestrians' predicted means
+    there, but never below what braking from the current speed reaches by that step (so the
+    cap never makes the problem infeasible) and, where it is not below the smallest
+    ``pref_speed`` cap, not used (the ``pref_speed`` rows bind first). A robot moving among
+    the people it blocks then stops within a short distance when one of them turns into it.
+    """
+    offsets = lin_pos[:, None, 1:, :] - scene.crowd.means[None]  # (M, P, N, 2)
+    gaps = np.sqrt(np.einsum("mpki,mpki->mpk", offsets, offsets)).min(axis=1)  # (M, N)
+    cap = config.near_speed + config.near_speed_gain * np.maximum(
+        gaps - config.collision_distance, 0.0
+    )
+    if config.model is RobotModel.UNICYCLE:
+        speed = np.maximum(scene.x0[:, 3], 0.0)
+    else:
+        speed = np.linalg.norm(scene.x0[:, 2:4], axis=-1)
+    steps = lin_pos.shape[1] - 1
+    braking = speed[:, None] - config.braking_accel * config.dt * np.arange(1, steps + 1)
+    return np.maximum(cap, braking + _CAP_ROOM)
+
+
+def _apply_speed_caps(
+    config: MpcConfig,
+    structure: QpStructure,
+    scene: CycleScene,
+    lin_pos: np.ndarray,
+    values: np.ndarray,
+    upper: np.ndarray,
+) -> None:
+    """Turn speed rows into proximity caps where those bind (in place; fixed sparsity)."""
+    if not scene.slow_near_people or scene.crowd.count == 0:
+        return
+    cap = proximity_speed_caps(config, scene, lin_pos)
+    capped = cap < edm.LOWER[2]  # then |v| <= cap < every pref_speed cap: PS drops out
+    if not capped.any():
+        return
+    rows = structure.groups["speed"].rows
+    robots, steps = cap.shape
+    bounds = upper[rows].reshape(robots, steps, -1)
+    if structure.unicycle:
+        limit = cap - config.constraint_margin
+        values[..., 1] = np.where(capped, 0.0, values[..., 1])
+    else:
+        limit = config.polygon_factor * cap - config.constraint_margin
+        values[..., 2] = np.where(capped[..., None], 0.0, values[..., 2])
+    bounds = np.where(capped[..., None], limit[..., None], bounds)
+    upper[rows] = bounds.ravel()
+
+
+def guard_factors(
+    config: MpcConfig,
+    scene: CycleScene,
+    alpha: np.ndarray,
+    normals: np.ndarray,
+    lin_states: np.ndarray,
+) -> np.ndarray:
+    """``alpha`` (M, N, K) with the margins dropped where a guard stands its ground.
+
+    A robot that stands guard (``scene.standing``, intervention) leaves the berth to the
+    pedestrian: its rows keep contact distance + 2 cm (``alpha = 0``), and pedestrians are
+    predicted to stop in front of it (:func:`mpc.modes.yield_to_guards`). It does not walk
+    into people, though: a row along which the linearisation trajectory closes in on the
+    pedestrian (robot velocity toward them above ``_GUARD_CLOSING``) keeps its margins.
+    """
+    if not scene.standing.any():
+        return alpha
+    if config.model is RobotModel.UNICYCLE:
+        heading, speed = lin_states[:, 1:, 2], lin_states[:, 1:, 3]
+        velocity = speed[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    else:
+        velocity = lin_states[:, 1:, 2:4]
+    closing = -np.einsum("mkji,mki->mkj", normals, velocity)
+    drop = scene.standing[:, None, None] & (closing <= _GUARD_CLOSING)
+    return np.where(drop, 0.0, alpha)
 
 
 def turn_rows(
@@ -561,6 +659,7 @@ def assemble(
             (config.dt * (steps - 1 - np.arange(steps)))[None, :, None],
         )
         sigma2 = np.einsum("mkji,mkjil,mkjl->mkj", normals, covs, normals)
+        alpha = guard_factors(config, scene, alpha, normals, lin_states)
         rhs_ped = (
             np.einsum("mkji,mkji->mkj", normals, means - origin[:, None, None, :])
             + config.collision_distance
@@ -668,6 +767,7 @@ def assemble(
         values[..., 0] = np.cos(angles)
         values[..., 1] = np.sin(angles)
         values[..., 2] = structure.speed_ps_coefficient
+        _apply_speed_caps(config, structure, scene, lin_pos, values, upper)
         a_data[speed.entries] = values
         if config.limits_turns:
             turn = groups["turn"]
@@ -681,6 +781,11 @@ def assemble(
             a_data[turn.entries] = values
             upper[turn.rows] = turn_upper.ravel()
     else:
+        if scene.slow_near_people:
+            speed = groups["speed"]
+            values = a_data[speed.entries].copy()  # (M, N, 2): v and PS coefficients
+            _apply_speed_caps(config, structure, scene, lin_pos, values, upper)
+            a_data[speed.entries] = values
         # first yaw-rate bound includes the curvature limit at the measured speed
         yaw_rows = groups["yaw_box"].rows
         yaw_lower = lower[yaw_rows].reshape(robots, steps)

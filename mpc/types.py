@@ -234,6 +234,16 @@ class MpcConfig:
         Predicted time to intrusion at which urgency starts to rise [s].
     intercept_offset : float
         Intercept positions lie this far outside the zone along the intruder's path [m].
+    guard_posts : bool
+        Intervention: robots without an entrant to block stand guard on the zone's approach
+        sides (see :func:`mpc.modes.guard_posts`) instead of holding their own goals.
+    guard_gap : float
+        Guard posts lie this far beyond the zone's edge along the pedestrian flow [m].
+    guard_spacing : float
+        Distance between neighbouring guard posts on one side of a zone [m].
+    near_speed, near_speed_gain : float
+        Intervention: speed cap near predicted pedestrians, ``near_speed + near_speed_gain *
+        (gap - contact distance)`` [m/s], [1/s] (see :func:`mpc.problem.proximity_speed_caps`).
     """
 
     model: RobotModel = RobotModel.DOUBLE_INTEGRATOR
@@ -269,6 +279,11 @@ class MpcConfig:
     intervention_s_high: float = 0.9
     urgency_time_s: float = 4.0
     intercept_offset: float = 1.0
+    guard_posts: bool = True
+    guard_gap: float = 0.3
+    guard_spacing: float = 1.6
+    near_speed: float = 0.2
+    near_speed_gain: float = 0.7
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, RobotModel):
@@ -297,6 +312,8 @@ class MpcConfig:
             "view_distance",
             "urgency_time_s",
             "heading_trust",
+            "guard_spacing",
+            "near_speed",
         ):
             object.__setattr__(self, name, _positive(f"MpcConfig.{name}", getattr(self, name)))
         for name in (
@@ -306,6 +323,8 @@ class MpcConfig:
             "constraint_margin",
             "time_limit_s",
             "intercept_offset",
+            "guard_gap",
+            "near_speed_gain",
         ):
             value = _positive(f"MpcConfig.{name}", getattr(self, name), allow_zero=True)
             object.__setattr__(self, name, value)
@@ -349,6 +368,11 @@ class MpcConfig:
         object.__setattr__(self, "tolerance", tolerance)
         object.__setattr__(self, "max_iter", _integer("MpcConfig.max_iter", self.max_iter, 10))
         object.__setattr__(self, "polish", bool(self.polish))
+        if not isinstance(self.guard_posts, (bool, np.bool_)):
+            raise ConfigError(
+                f"MpcConfig.guard_posts must be True or False; got {self.guard_posts!r}"
+            )
+        object.__setattr__(self, "guard_posts", bool(self.guard_posts))
         object.__setattr__(
             self,
             "check_steps",

@@ -90,7 +90,7 @@ def test_intrusion_threats_find_the_crossing_and_its_time() -> None:
 
 
 def test_intervention_intercepts_and_lowers_s_with_urgency() -> None:
-    config = mpc.MpcConfig(time_limit_s=0.0)
+    config = mpc.MpcConfig(time_limit_s=0.0, guard_posts=False)  # the robot holds its own post
     states = mpc.RobotStates(positions=[[9.0, 5.0]], velocities=[[0.0, 0.0]])
     goals = np.array([[9.0, 5.0]])
     bounds = []

@@ -143,7 +143,7 @@ def _intervention_inputs(config, robots, peds, vels, previous_mode="intervention
 
 def test_intervention_assignment_has_hysteresis() -> None:
     """A robot keeps its entrant over an equally close one; released once that one turns away."""
-    config = mpc.MpcConfig(time_limit_s=0.0)
+    config = mpc.MpcConfig(guard_posts=False, time_limit_s=0.0)
     robot = [[11.0, 4.0]]
     # two walkers heading down into the zone's top edge (y = 1), at x = 10.4 and 11.6
     peds = np.array([[10.4, 4.5], [11.6, 4.6]])
@@ -169,7 +169,7 @@ def test_intervention_assignment_has_hysteresis() -> None:
 
 
 def test_intervention_without_entrants_holds_posts() -> None:
-    config = mpc.MpcConfig(time_limit_s=0.0)
+    config = mpc.MpcConfig(guard_posts=False, time_limit_s=0.0)
     robots = [[9.0, 3.0], [13.0, -3.0]]
     inputs, samples = _intervention_inputs(config, robots, [[20.0, 20.0]], [[1.0, 0.0]])
     decision = decide_mode(config, inputs, samples, (5, 7))
@@ -180,7 +180,7 @@ def test_intervention_without_entrants_holds_posts() -> None:
 
 def test_check_rejects_driving_into_a_pedestrian_within_reach() -> None:
     """A plan moving a robot toward a pedestrian closer than the clearance fails the check."""
-    config = mpc.MpcConfig(horizon=8, time_limit_s=0.0)
+    config = mpc.MpcConfig(guard_posts=False, horizon=8, time_limit_s=0.0)
     planner = mpc.Planner(config, robot_count=1)
     gap = 0.5 * (config.collision_distance + config.pedestrian_clearance)
     robots = mpc.RobotStates(positions=[[0.0, 0.0]], velocities=[[0.0, 0.0]])
@@ -199,7 +199,7 @@ def test_check_rejects_driving_into_a_pedestrian_within_reach() -> None:
 
 def test_intervention_does_not_chase_an_entrant_already_inside() -> None:
     """A pedestrian already in the zone cannot be blocked: the robot holds its post."""
-    config = mpc.MpcConfig(time_limit_s=0.0)
+    config = mpc.MpcConfig(guard_posts=False, time_limit_s=0.0)
     robots = [[9.0, 3.0]]
     inputs, samples = _intervention_inputs(config, robots, [[11.0, 0.0]], [[0.3, 0.0]])
     decision = decide_mode(config, inputs, samples, (int(samples.ids[0]),))
@@ -215,7 +215,7 @@ def test_intervention_late_robot_keeps_out_of_a_fast_entrants_way() -> None:
     (9, 0), just ahead of it. The robot, 1.2 m off the path, still moves toward the point but
     its goal keeps more than a contact distance (plus margin) from the path.
     """
-    config = mpc.MpcConfig(time_limit_s=0.0)
+    config = mpc.MpcConfig(guard_posts=False, time_limit_s=0.0)
     robot = np.array([8.0, 1.2])
     inputs, samples = _intervention_inputs(config, [robot], [[5.0, 0.0]], [[2.3, 0.0]])
     decision = decide_mode(config, inputs, samples)

@@ -181,7 +181,7 @@ def test_arrival_without_overshoot() -> None:
 
 
 def test_intervention_intercept_lies_between_entrant_and_zone() -> None:
-    config = mpc.MpcConfig(time_limit_s=0.0)
+    config = mpc.MpcConfig(guard_posts=False, time_limit_s=0.0)
     zone = np.array([[10.0, -1.0], [12.0, -1.0], [12.0, 1.0], [10.0, 1.0]])
     # an entrant walking diagonally toward the zone's lower-left face
     crowd = _crowd(config, [[6.0, -3.0]], [[1.0, 0.6]])
