@@ -6,11 +6,15 @@ very cycle the service runs (``sinav-nosocial`` with ``s_min = 0``: the entitati
 the robots then follow the plan for one cycle. ``orca`` (the seed's GVO-style comparison, no
 social constraint) and ``straight`` (constant speed to the goal, no avoidance) give velocity
 setpoints that the replay engine applies within the same speed and acceleration limits.
+``orca-guard`` (intervention only) is ORCA holding sinav's guard posts
+(:func:`mpc.modes.guard_goals`, the same flow estimate from the perceived crowd): the
+ablation that separates where sinav's robots stand from how they plan there.
 ``none`` has no robots (intrusions that happen anyway).
 
 Goals of the velocity baselines: the transit goal; the intervention station (they hold it:
-they have no interception logic); in surveillance a stand-off point ``view_distance`` from the
-target group's perceived centroid, on the robot's side.
+they have no interception logic; ``orca-guard`` the guard post instead); in surveillance a
+stand-off point ``view_distance`` from the target group's perceived centroid, on the robot's
+side.
 
 Declared interaction parameters (for the realised ``s``, see :mod:`bench.replay`): sinav uses
 the caps ``g`` it published each cycle; ORCA its neighbour distance and the margin of its
@@ -32,6 +36,7 @@ __all__ = [
     "BASELINES",
     "PLANNERS",
     "Command",
+    "ORCA_PLANNERS",
     "OrcaConfig",
     "OrcaController",
     "SinavController",
@@ -39,9 +44,11 @@ __all__ = [
     "braking_velocity",
 ]
 
-PLANNERS: tuple[str, ...] = ("sinav", "sinav-nosocial", "orca", "straight", "none")
+PLANNERS: tuple[str, ...] = ("sinav", "sinav-nosocial", "orca", "orca-guard", "straight", "none")
 """Planner names accepted by the replay."""
-BASELINES: tuple[str, ...] = ("orca", "straight", "none")
+BASELINES: tuple[str, ...] = ("orca", "orca-guard", "straight", "none")
+ORCA_PLANNERS: tuple[str, ...] = ("orca", "orca-guard")
+"""The planners driven by :class:`OrcaController`."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

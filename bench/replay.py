@@ -46,6 +46,7 @@ import numpy as np
 import edm
 from bench import metrics as m
 from bench.baselines import (
+    ORCA_PLANNERS,
     PLANNERS,
     Command,
     OrcaConfig,
@@ -207,6 +208,11 @@ class ReplayConfig:
         if unknown:
             raise ReplayConfigError(
                 f"planner must be one of {list(PLANNERS)}; got {', '.join(map(repr, unknown))}"
+            )
+        if "orca-guard" in planners and self.scenario != "intervention":
+            raise ReplayConfigError(
+                "planner 'orca-guard' holds guard posts around restricted zones: it needs "
+                f"scenario 'intervention'; got scenario {self.scenario!r}"
             )
         object.__setattr__(self, "planners", planners)
         s_min = _number("s_min", self.s_min)
@@ -525,6 +531,8 @@ def run_episode(
     ``entries_delayed`` (reactive crowd: pedestrians that waited to enter by a robot).
     """
     import mpc
+    from mpc.modes import guard_goals
+    from mpc.problem import crowd_at
     from prediction.bank import TrackBank
     from prediction.config import PredictionConfig
     from prediction.frames import TrackFrame
@@ -553,7 +561,7 @@ def run_episode(
             mpc.Planner(mpc_config, robot_count=count),
             CycleConfig(max_track_age=max(0.5, 2 * dt), max_robot_age=max(0.5, 2 * dt)),
         )
-    elif planner == "orca":
+    elif planner in ORCA_PLANNERS:
         controller = OrcaController(
             config.orca,
             robot_radius=config.robot_radius,
@@ -567,6 +575,8 @@ def run_episode(
             max_speed=config.max_speed, max_accel=config.max_accel, dt=dt
         )
     s_bound = 0.0 if planner == "sinav-nosocial" else config.s_min
+    guard_config = config.mpc_config()  # guard posts of orca-guard, as sinav computes them
+    guard = None
     view_distance = mpc_config.view_distance if mpc_config is not None else 3.0
 
     positions = np.array(episode.starts[:count], dtype=np.float64).reshape(-1, 2)
@@ -603,7 +613,7 @@ def run_episode(
         if count:
             robots = mpc.RobotStates(positions=positions, velocities=velocities, stamp=stamp)
             perceived = None
-            if config.scenario == "surveillance" or planner == "orca":
+            if config.scenario == "surveillance" or planner in ORCA_PLANNERS:
                 perceived = predict_crowd(bank, stamp=stamp, horizon=1, dt=dt)
             if config.scenario == "surveillance":
                 target = _target_point(perceived, episode.target_ids, target)
@@ -628,9 +638,17 @@ def run_episode(
                         if target is None
                         else _standoff(positions, np.asarray(target), view_distance)
                     )
+                elif planner == "orca-guard":
+                    points, guard = guard_goals(
+                        guard_config,
+                        episode.zones,
+                        crowd_at(perceived, stamp=stamp, dt=guard_config.dt, steps=1),
+                        positions,
+                        guard,
+                    )
                 else:
                     points = goals
-                if planner == "orca":
+                if planner in ORCA_PLANNERS:
                     command = controller.command(
                         positions=positions,
                         velocities=velocities,

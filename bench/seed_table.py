@@ -21,6 +21,7 @@ import sinav_data
 from bench.replay import ReplayConfig, run_replay
 
 PLANNERS = ("sinav", "sinav-nosocial", "orca", "straight")
+INTERVENTION_ONLY = ("orca-guard",)  # ORCA holding sinav's guard posts (ablation)
 
 
 def _cell(value, digits: int = 1, suffix: str = "") -> str:
@@ -33,7 +34,9 @@ def run(*, episodes: int, seed: int, jobs: int, out: Path, s_min: float, progres
     for sequence in sinav_data.BUNDLED_SEQUENCES:
         results[sequence] = {}
         for scenario in ("transit", "intervention"):
-            planners = PLANNERS + (("none",) if scenario == "intervention" else ())
+            planners = PLANNERS + (
+                (*INTERVENTION_ONLY, "none") if scenario == "intervention" else ()
+            )
             config = ReplayConfig(
                 data=sequence,
                 scenario=scenario,
@@ -63,14 +66,21 @@ def table(results: dict) -> str:
     for sequence, scenarios in results.items():
         transit, intervention = scenarios["transit"], scenarios["intervention"]
         baseline = intervention["none"]["intrusions"]
-        for planner in PLANNERS:
-            t, i = transit[planner], intervention[planner]
+        for planner in PLANNERS + INTERVENTION_ONLY:
+            i = intervention[planner]
+            t = transit.get(planner)
+            robot_caused = i["collisions_pedestrian"]["robot_caused"]
+            if t is None:  # intervention-only planner: transit cells stay empty
+                lines.append(
+                    f"| {sequence} | {planner} | - | - / {robot_caused} | - | "
+                    f"{i['intrusions']} ({baseline}) | {i['intrusions_avoided']} | - | - |"
+                )
+                continue
             cycle = t["cycle_ms"]
             satisfied = t["s_min_satisfied_fraction"]
             lines.append(
                 f"| {sequence} | {planner} | {_cell(t['additional_time_pct'], 1, ' %')} | "
-                f"{t['collisions_pedestrian']['robot_caused']} / "
-                f"{i['collisions_pedestrian']['robot_caused']} | "
+                f"{t['collisions_pedestrian']['robot_caused']} / {robot_caused} | "
                 f"{'-' if satisfied is None else f'{100 * satisfied:.1f} %'} | "
                 f"{i['intrusions']} ({baseline}) | {i['intrusions_avoided']} | "
                 f"{_cell(cycle['p50'])} / {_cell(cycle['p95'])} / {_cell(cycle['max'])} | "

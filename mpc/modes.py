@@ -63,6 +63,7 @@ __all__ = [
     "ModeDecision",
     "decide_mode",
     "densest_groups",
+    "guard_goals",
     "guard_posts",
     "intrusion_threats",
     "yield_to_guards",
@@ -311,6 +312,33 @@ def guard_posts(
     return np.array(posts).reshape(count, 2)
 
 
+def guard_goals(
+    config: MpcConfig,
+    zones: tuple[np.ndarray, ...],
+    crowd: CrowdSamples,
+    positions: np.ndarray,
+    state: GuardState | None,
+) -> tuple[np.ndarray, GuardState]:
+    """Each robot's guard post (M, 2) [m] this cycle, and the updated flow estimate.
+
+    The posts of :func:`guard_posts` for the flow seen so far, assigned to the robots at
+    ``positions`` (M, 2) by the shortest total distance.
+    """
+    state, axes = _guard_update(crowd, zones, config.dt, state)
+    posts = guard_posts(
+        zones,
+        axes,
+        state.busy,
+        positions.shape[0],
+        gap=config.guard_gap,
+        spacing=config.guard_spacing,
+    )
+    rows, cols = linear_sum_assignment(np.linalg.norm(positions[:, None] - posts[None], axis=-1))
+    goals = np.empty_like(posts)
+    goals[rows] = posts[cols]
+    return goals, state
+
+
 def yield_to_guards(crowd: CrowdSamples, guards: np.ndarray, stop: float) -> CrowdSamples:
     """The prediction with pedestrians stopping in front of robots that stand guard.
 
@@ -374,20 +402,8 @@ def decide_mode(
     s_high = max(inputs.s_min, config.intervention_s_high)
     own, guard_state = inputs.paths, None
     if config.guard_posts:
-        guard_state, axes = _guard_update(crowd, inputs.zones, config.dt, guard)
-        posts = guard_posts(
-            inputs.zones,
-            axes,
-            guard_state.busy,
-            count,
-            gap=config.guard_gap,
-            spacing=config.guard_spacing,
-        )
-        rows, cols = linear_sum_assignment(np.linalg.norm(robots[:, None] - posts[None], axis=-1))
-        own = list(own)
-        for i, t in zip(rows, cols, strict=True):
-            own[i] = posts[t][None, :]
-        own = tuple(own)
+        goals, guard_state = guard_goals(config, inputs.zones, crowd, robots, guard)
+        own = tuple(goal[None, :] for goal in goals)
     points, times, who = _threats(crowd, inputs.zones, config.dt, config.intercept_offset)
     if points.shape[0] == 0:
         return ModeDecision(

@@ -83,3 +83,11 @@ def test_demo_is_the_main_job(tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["config"]["data"] == "zara01" and report["config"]["episodes"] >= 1
     assert (out / "trajectories.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_cli_planner_names_are_the_replay_planners() -> None:
+    """The CLI's cheap list (no heavy imports at parse time) matches bench's planners."""
+    import bench
+    from bench.commands.replay import PLANNER_NAMES
+
+    assert PLANNER_NAMES == bench.PLANNERS

@@ -169,6 +169,26 @@ def test_intervention_counts_intrusions_against_no_robots(tmp_path):
     assert outcome.report["episodes"][0]["episode"]["zones"]
 
 
+def test_orca_guard_holds_sinav_guard_posts_and_needs_intervention(tmp_path):
+    with pytest.raises(ReplayConfigError, match="intervention"):
+        _tiny(planners=("orca-guard",))
+    config = _tiny(
+        scenario="intervention", planners=("orca", "orca-guard"), episodes=1, duration=8.0
+    )
+    outcome = run_replay(config, tmp_path, progress=False, plots=False)
+    zone = np.array(outcome.report["episodes"][0]["episode"]["zones"][0])
+    centre = zone.mean(axis=0)
+    half = float(np.max(np.abs(zone - centre)))  # the square's half side, axis-aligned or not
+    ends = {}
+    for planner in ("orca", "orca-guard"):
+        trace = np.load(tmp_path / "traces" / f"{planner}_0000.npz")
+        ends[planner] = np.linalg.norm(trace["robot_positions"][-1] - centre, axis=1)
+    # ORCA holds the stations on the circle around the zone; orca-guard the posts just
+    # outside its edge (guard_gap beyond it, guard_spacing apart): closer, none inside
+    assert np.all(ends["orca-guard"] < ends["orca"].min())
+    assert np.all(ends["orca-guard"] > half * 0.99)
+
+
 def test_surveillance_reports_coverage(tmp_path):
     config = _tiny(scenario="surveillance", planners=("straight",), episodes=1, duration=4.0)
     outcome = run_replay(config, tmp_path, progress=False, plots=False)

@@ -9,7 +9,7 @@ import sys
 NAME = "replay"
 HELP = "replay benchmark: robot planners in real (replayed or reactive) crowds, with a report"
 
-PLANNER_NAMES = ("sinav", "sinav-nosocial", "orca", "straight", "none")
+PLANNER_NAMES = ("sinav", "sinav-nosocial", "orca", "orca-guard", "straight", "none")
 
 
 def _planner_list(values: list[str] | None, default: tuple[str, ...]) -> tuple[str, ...]:
@@ -69,7 +69,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="append",
         metavar="NAME",
         help=f"planner(s) to compare, repeatable or comma-separated: {', '.join(PLANNER_NAMES)} "
-        "(default sinav); transit also runs orca as the time reference, intervention runs none",
+        "(default sinav; orca-guard: ORCA at sinav's guard posts, intervention only); transit "
+        "also runs orca as the time reference, intervention runs none",
     )
     parser.add_argument("--s-min", type=float, default=0.7, help="entitativity bound (0.7)")
     parser.add_argument("--episodes", type=int, default=5, help="number of episodes (5)")
