@@ -405,22 +405,15 @@ def decide_mode(
         goals, guard_state = guard_goals(config, inputs.zones, crowd, robots, guard)
         own = tuple(goal[None, :] for goal in goals)
     points, times, who = _threats(crowd, inputs.zones, config.dt, config.intercept_offset)
-    if points.shape[0] == 0:
-        return ModeDecision(
-            paths=own,
-            s_bound=s_high,
-            g_nominal=nominal,
-            targets=points,
-            assignment=idle,
-            holding=_holding(inputs, own),
-            guard=guard_state,
-        )
-    urgency = float(np.clip(1.0 - times[0] / config.urgency_time_s, 0.0, 1.0))
-    s_bound = s_high - urgency * (s_high - inputs.s_min)
-    entitative = edm.caps_for(s_bound, weights=np.ones(4)).as_array()
-    g_nominal = (1.0 - urgency) * nominal + urgency * entitative
-    if config.guard_posts:
-        # The walls stay where they are: a robot that leaves one to meet an entrant opens a
+    urgency = 0.0
+    s_bound, g_nominal = s_high, nominal
+    if points.shape[0]:
+        urgency = float(np.clip(1.0 - times[0] / config.urgency_time_s, 0.0, 1.0))
+        s_bound = s_high - urgency * (s_high - inputs.s_min)
+        entitative = edm.caps_for(s_bound, weights=np.ones(4)).as_array()
+        g_nominal = (1.0 - urgency) * nominal + urgency * entitative
+    if points.shape[0] == 0 or config.guard_posts:
+        # Guard walls stay where they are: a robot that leaves one to meet an entrant opens a
         # gap and walks across the flow (measured: more intrusions and contacts, not fewer).
         return ModeDecision(
             paths=own,

@@ -39,6 +39,21 @@ def _turns(velocities: np.ndarray, free_speed: float) -> tuple[np.ndarray, np.nd
     return np.abs(np.angle(ratio)), np.abs(before) >= free_speed
 
 
+def _scene(config, states, samples, goals):
+    """A cycle scene toward goal points (M, 2), bound 0.3, nothing applied before."""
+    return make_scene(
+        config,
+        robots=states,
+        samples=samples,
+        paths=tuple(goal[None] for goal in goals),
+        obstacles=(),
+        s_bound=0.3,
+        g_nominal=config.nominal_caps.as_array(),
+        applied=np.zeros((states.count, 2)),
+        reference_speed=config.max_speed,
+    )
+
+
 def _worst_turn(config: mpc.MpcConfig, velocities: np.ndarray) -> float:
     """Largest turn per step at a bound step [rad] (0 when no step is bound)."""
     turns, bound = _turns(velocities, config.turn_free_speed)
@@ -155,17 +170,7 @@ def test_braking_straight_on_always_meets_the_rows(seed: int, robots: int) -> No
     structure = planner.structure
     samples = crowd_at(_empty(config), stamp=0.0, dt=config.dt, steps=config.horizon)
     goals = rng.uniform(-6.0, 6.0, (robots, 2))
-    scene = make_scene(
-        config,
-        robots=states,
-        samples=samples,
-        paths=tuple(goal[None] for goal in goals),
-        obstacles=(),
-        s_bound=0.3,
-        g_nominal=config.nominal_caps.as_array(),
-        applied=np.zeros((robots, 2)),
-        reference_speed=config.max_speed,
-    )
+    scene = _scene(config, states, samples, goals)
     # a linearisation that turns every way (random controls), as a stale plan can
     data = assemble(structure, scene, rng.normal(scale=2.0, size=(robots, config.horizon, 2)))
     brake = mpc.braking_plan(states, config, status=mpc.PlanStatus.FALLBACK_INFEASIBLE, reason="")
@@ -281,17 +286,7 @@ def test_finalize_accepts_only_plans_within_the_limit(seed: int, scale: float) -
         positions=peds, velocities=np.zeros_like(peds), horizon=config.horizon, dt=config.dt
     )
     samples = crowd_at(crowd, stamp=0.0, dt=config.dt, steps=config.horizon)
-    scene = make_scene(
-        config,
-        robots=states,
-        samples=samples,
-        paths=tuple(goal[None] for goal in goals),
-        obstacles=(),
-        s_bound=0.3,
-        g_nominal=config.nominal_caps.as_array(),
-        applied=np.zeros((2, 2)),
-        reference_speed=config.max_speed,
-    )
+    scene = _scene(config, states, samples, goals)
     structure = planner.structure
     solution = np.zeros(structure.n)
     solution[structure.u_index] = rng.normal(scale=scale, size=structure.u_index.shape)
