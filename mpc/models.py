@@ -24,7 +24,7 @@ import numpy as np
 
 from mpc.types import RobotModel
 
-__all__ = ["ModelFunctions", "model_functions", "rollout"]
+__all__ = ["ModelFunctions", "model_functions", "rollout", "world_velocities"]
 
 STATE_SIZE = 4
 CONTROL_SIZE = 2
@@ -97,27 +97,12 @@ class ModelFunctions:
         )
 
 
-def _continuous_unicycle(x: ca.SX, u: ca.SX) -> ca.SX:
-    return ca.vertcat(x[3] * ca.cos(x[2]), x[3] * ca.sin(x[2]), u[1], u[0])
-
-
-def _discrete_symbolic(model: RobotModel, dt: float, x: ca.SX, u: ca.SX) -> ca.SX:
-    if model is RobotModel.DOUBLE_INTEGRATOR:
-        return ca.vertcat(
-            x[0] + dt * x[2] + 0.5 * dt**2 * u[0],
-            x[1] + dt * x[3] + 0.5 * dt**2 * u[1],
-            x[2] + dt * u[0],
-            x[3] + dt * u[1],
-        )
-    k1 = _continuous_unicycle(x, u)
-    k2 = _continuous_unicycle(x + 0.5 * dt * k1, u)
-    k3 = _continuous_unicycle(x + 0.5 * dt * k2, u)
-    k4 = _continuous_unicycle(x + dt * k3, u)
-    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-
 def discrete_expression(model: RobotModel, dt: float, x: object, u: object) -> object:
-    """The discrete map on CasADi expressions of any kind (SX or MX), for the NLP reference."""
+    """The discrete map on CasADi expressions of any kind (SX or MX).
+
+    The one definition of the dynamics: :func:`model_functions` derives the QP's Jacobians from
+    it and the NLP reference (:mod:`mpc.reference`) uses it as its equality constraints.
+    """
     if model is RobotModel.DOUBLE_INTEGRATOR:
         return ca.vertcat(
             x[0] + dt * x[2] + 0.5 * dt**2 * u[0],
@@ -141,7 +126,7 @@ def model_functions(model: RobotModel, dt: float) -> ModelFunctions:
     """Build (once per model and step) the CasADi functions of the discretised dynamics."""
     x = ca.SX.sym("x", STATE_SIZE)
     u = ca.SX.sym("u", CONTROL_SIZE)
-    f = _discrete_symbolic(model, dt, x, u)
+    f = discrete_expression(model, dt, x, u)
     jac_a = ca.jacobian(f, x)
     jac_b = ca.jacobian(f, u)
     a_rows, a_cols = (np.asarray(v, dtype=np.int64) for v in jac_a.sparsity().get_triplet())
@@ -190,6 +175,14 @@ def step(model: RobotModel, dt: float, x: np.ndarray, u: np.ndarray) -> np.ndarr
     k3 = _unicycle_rate(x + 0.5 * dt * k2, u)
     k4 = _unicycle_rate(x + dt * k3, u)
     return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def world_velocities(model: RobotModel, states: np.ndarray) -> np.ndarray:
+    """World-frame velocities (..., 2) [m/s] of states (..., 4) of either model."""
+    if model is RobotModel.DOUBLE_INTEGRATOR:
+        return states[..., 2:4]
+    heading = states[..., 2]
+    return states[..., 3:4] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
 
 
 def rollout(model: RobotModel, dt: float, x0: np.ndarray, controls: np.ndarray) -> np.ndarray:

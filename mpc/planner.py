@@ -12,6 +12,7 @@ import numpy as np
 import edm
 from mpc.errors import ConfigError, ProblemShapeError
 from mpc.inputs import PlanInputs, validate_inputs
+from mpc.models import world_velocities
 from mpc.modes import GuardState, decide_mode, yield_to_guards
 from mpc.problem import (
     CycleData,
@@ -505,9 +506,8 @@ class Planner:
         else:
             positions = states[:, :, :2]
             headings = states[:, :, 2]
-            speed = states[:, :, 3]
-            velocities = speed[..., None] * np.stack([np.cos(headings), np.sin(headings)], axis=-1)
-            twist = np.stack([speed[:, 1], checked.controls[:, 0, 1]], axis=1)
+            velocities = world_velocities(config.model, states)
+            twist = np.stack([states[:, 1, 3], checked.controls[:, 0, 1]], axis=1)
         return Plan(
             status=status,
             reason=reason,
@@ -545,6 +545,9 @@ class Planner:
             return None
         shift = int(round((warm[0] - previous.stamp) / self.config.dt))
         shift = min(max(shift, 0), structure.horizon)
+        match = None  # (M, K new, K old): which previous slot holds each new slot's track
+        if self._previous_slots is not None:
+            match = (ids[:, :, None] == self._previous_slots[:, None, :]) & (ids[:, :, None] >= 0)
         y = np.zeros(structure.m)
         y[structure.groups["region"].rows] = previous_y[structure.groups["region"].rows]
         y[structure.groups["gbox"].rows] = previous_y[structure.groups["gbox"].rows]
@@ -555,10 +558,7 @@ class Planner:
             length = shape[1]
             if shift < length:
                 shifted[:, : length - shift] = block[:, shift:]
-            if name == "ped" and self._previous_slots is not None:
-                match = (ids[:, :, None] == self._previous_slots[:, None, :]) & (
-                    ids[:, :, None] >= 0
-                )  # (M, K new, K old)
+            if name == "ped" and match is not None:
                 shifted = np.einsum("mjl,mkl->mkj", match.astype(np.float64), shifted)
             y[rows] = shifted.ravel()
         # slack >= 0 rows: their duals carry the L1 weight when the slack is unused
@@ -568,14 +568,9 @@ class Planner:
         start = 0
         # pedestrian slacks are per row: advanced like the pedestrian rows, slots by track id
         size = structure.sp_index.size
-        part = block[:size].reshape(structure.sp_index.shape)  # (M, N, K)
-        moved = part.copy()
-        if shift:
-            moved[:, : max(part.shape[1] - shift, 0)] = part[:, shift:]
-            moved[:, max(part.shape[1] - shift, 0) :] = part[:, -1:]
-        if self._previous_slots is not None:
+        moved = _advance_steps(block[:size].reshape(structure.sp_index.shape), shift)  # (M, N, K)
+        if match is not None:
             # a new or empty slot gets the dual of an unused slack: minus its cost coefficient
-            match = (ids[:, :, None] == self._previous_slots[:, None, :]) & (ids[:, :, None] >= 0)
             carried = np.einsum("mjl,mkl->mkj", match.astype(np.float64), moved)
             unused = -self.config.weights.slack * structure.slack_unit
             moved = np.where(match.any(axis=2)[:, None, :], carried, unused)
@@ -585,14 +580,20 @@ class Planner:
             size = index.size
             if size:
                 part = block[start : start + size].reshape(index.shape)
-                moved = part.copy()
-                if shift:
-                    moved[:, : max(part.shape[1] - shift, 0)] = part[:, shift:]
-                    moved[:, max(part.shape[1] - shift, 0) :] = part[:, -1:]
-                out[start : start + size] = moved.ravel()
+                out[start : start + size] = _advance_steps(part, shift).ravel()
             start += size
         y[slack_rows] = out
         return y
+
+
+def _advance_steps(part: np.ndarray, shift: int) -> np.ndarray:
+    """``part`` (M, N, ...) moved ``shift`` steps earlier along axis 1, the last step repeated."""
+    moved = part.copy()
+    if shift:
+        kept = max(part.shape[1] - shift, 0)
+        moved[:, :kept] = part[:, shift:]
+        moved[:, kept:] = part[:, -1:]
+    return moved
 
 
 def _unicycle_speed_floor(

@@ -30,7 +30,7 @@ from mpc.geometry import (
     point_references,
     points_in_polygon,
 )
-from mpc.models import STATE_SIZE, rollout
+from mpc.models import STATE_SIZE, rollout, world_velocities
 from mpc.structure import QpStructure
 from mpc.types import MpcConfig, RobotModel, RobotStates
 from prediction import PredictedCrowd
@@ -440,11 +440,7 @@ def guard_factors(
     """
     if not scene.standing.any():
         return alpha
-    if config.model is RobotModel.UNICYCLE:
-        heading, speed = lin_states[:, 1:, 2], lin_states[:, 1:, 3]
-        velocity = speed[..., None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
-    else:
-        velocity = lin_states[:, 1:, 2:4]
+    velocity = world_velocities(config.model, lin_states[:, 1:])
     closing = -np.einsum("mkji,mki->mkj", normals, velocity)
     drop = scene.standing[:, None, None] & (closing <= _GUARD_CLOSING)
     return np.where(drop, 0.0, alpha)
