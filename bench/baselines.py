@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import edm
+from bench.crowd import add_orca_agent
 from bench.errors import ReplayConfigError
 
 __all__ = [
@@ -224,30 +225,16 @@ class OrcaController:
             self.max_speed,
         )
         radius = self.robot_radius + config.margin
+        shared = {
+            "neighbor_dist": config.neighbor_dist,
+            "max_neighbors": config.max_neighbors,
+            "time_horizon": config.time_horizon,
+        }
         for p, v, w in zip(positions, velocities, preferred, strict=True):
-            agent = sim.add_agent(
-                (float(p[0]), float(p[1])),
-                config.neighbor_dist,
-                config.max_neighbors,
-                config.time_horizon,
-                config.time_horizon,
-                radius,
-                self.max_speed,
-                (float(v[0]), float(v[1])),
-            )
-            sim.set_agent_pref_velocity(agent, (float(w[0]), float(w[1])))
+            add_orca_agent(sim, p, v, w, radius=radius, max_speed=self.max_speed, **shared)
         for p, v in zip(crowd_positions, crowd_velocities, strict=True):
-            agent = sim.add_agent(
-                (float(p[0]), float(p[1])),
-                config.neighbor_dist,
-                config.max_neighbors,
-                config.time_horizon,
-                config.time_horizon,
-                self.pedestrian_radius,
-                max(float(np.hypot(v[0], v[1])), 0.1),
-                (float(v[0]), float(v[1])),
-            )
-            sim.set_agent_pref_velocity(agent, (float(v[0]), float(v[1])))
+            speed = max(float(np.hypot(v[0], v[1])), 0.1)
+            add_orca_agent(sim, p, v, v, radius=self.pedestrian_radius, max_speed=speed, **shared)
         sim.do_step()
         result = np.array([sim.get_agent_velocity(i).to_tuple() for i in range(len(positions))])
         return Command(

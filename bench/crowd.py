@@ -370,6 +370,37 @@ class ReactiveConfig:
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
 
 
+def add_orca_agent(
+    sim,
+    position,
+    velocity,
+    preferred,
+    *,
+    radius: float,
+    max_speed: float,
+    neighbor_dist: float,
+    max_neighbors: int,
+    time_horizon: float,
+) -> int:
+    """Add one agent to a ``pyrvo.RVOSimulator`` and set its preferred velocity.
+
+    ``position``, ``velocity`` and ``preferred`` are (2,) [m], [m/s]; the same time horizon is
+    used toward agents and obstacles. Returns the agent's index.
+    """
+    agent = sim.add_agent(
+        (float(position[0]), float(position[1])),
+        neighbor_dist,
+        max_neighbors,
+        time_horizon,
+        time_horizon,
+        radius,
+        max_speed,
+        (float(velocity[0]), float(velocity[1])),
+    )
+    sim.set_agent_pref_velocity(agent, (float(preferred[0]), float(preferred[1])))
+    return agent
+
+
 class ReactiveCrowd:
     """Pedestrians that walk to their recorded end points with ORCA and avoid the robots.
 
@@ -498,32 +529,32 @@ class ReactiveCrowd:
             speed = np.minimum(self._pref_speed[rows], distance / dt)
             preferred = offset * (speed / np.maximum(distance, 1e-9))[:, None]
             for j, i in enumerate(rows):
-                agent = sim.add_agent(
-                    (float(self._positions[i, 0]), float(self._positions[i, 1])),
-                    config.neighbor_dist,
-                    config.max_neighbors,
-                    config.time_horizon,
-                    config.time_horizon,
-                    config.pedestrian_radius,
-                    float(self._max_speed[i]),
-                    (float(self._velocities[i, 0]), float(self._velocities[i, 1])),
+                add_orca_agent(
+                    sim,
+                    self._positions[i],
+                    self._velocities[i],
+                    preferred[j],
+                    radius=config.pedestrian_radius,
+                    max_speed=float(self._max_speed[i]),
+                    neighbor_dist=config.neighbor_dist,
+                    max_neighbors=config.max_neighbors,
+                    time_horizon=config.time_horizon,
                 )
-                sim.set_agent_pref_velocity(agent, (float(preferred[j, 0]), float(preferred[j, 1])))
             radius = config.robot_radius + config.berth(robot_invisibility)
             robot_positions = np.asarray(robot_positions, dtype=np.float64).reshape(-1, 2)
             robot_velocities = np.asarray(robot_velocities, dtype=np.float64).reshape(-1, 2)
             for position, velocity in zip(robot_positions, robot_velocities, strict=True):
-                agent = sim.add_agent(
-                    (float(position[0]), float(position[1])),
-                    config.neighbor_dist,
-                    config.max_neighbors,
-                    config.time_horizon,
-                    config.time_horizon,
-                    radius,
-                    max(float(np.hypot(*velocity)), 1e-3),
-                    (float(velocity[0]), float(velocity[1])),
+                add_orca_agent(
+                    sim,
+                    position,
+                    velocity,
+                    velocity,
+                    radius=radius,
+                    max_speed=max(float(np.hypot(*velocity)), 1e-3),
+                    neighbor_dist=config.neighbor_dist,
+                    max_neighbors=config.max_neighbors,
+                    time_horizon=config.time_horizon,
                 )
-                sim.set_agent_pref_velocity(agent, (float(velocity[0]), float(velocity[1])))
             sim.do_step()
             for j, i in enumerate(rows):
                 self._positions[i] = sim.get_agent_position(j).to_tuple()
