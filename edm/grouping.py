@@ -267,11 +267,55 @@ def _components(links: BoolArray) -> IntArray:
 
 
 def _window_means(
-    positions: FloatArray, velocities: FloatArray, present: BoolArray
+    positions: FloatArray,
+    velocities: FloatArray,
+    present: BoolArray,
+    *,
+    within: float | None = None,
 ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
-    """Co-present sample counts and mean pair features over the leading (sample) axis."""
+    """Co-present sample counts and mean pair features over the leading (sample) axis.
+
+    With ``within`` [m], only pairs closer than it in at least one sample get their means (a
+    pair whose mean distance is at most ``within`` must be); the others get distance and
+    velocity difference ``inf`` and slower speed 0. Exact for every threshold test up to
+    ``within``, and O(S P log P) instead of O(S P^2) in time and memory.
+    """
+    weights = present.astype(np.float64)
+    samples = np.rint(weights.T @ weights).astype(np.int64)
+    if within is None:
+        return (samples, *_dense_means(positions, velocities, present, samples))
+    first, second = _close_pairs(positions, present, within)
+    both = present[:, first] & present[:, second]  # (S, K)
+    scale = 1.0 / np.maximum(samples[first, second], 1)
+    speeds = np.linalg.norm(velocities, axis=2)  # (S, P)
+
+    def mean(values: FloatArray) -> FloatArray:
+        result: FloatArray = np.where(both, values, 0.0).sum(axis=0) * scale
+        return result
+
+    count = present.shape[1]
+    distance = np.full((count, count), np.inf)
+    difference = np.full((count, count), np.inf)
+    slower = np.zeros((count, count))
+    np.fill_diagonal(distance, 0.0)
+    np.fill_diagonal(difference, 0.0)
+    np.fill_diagonal(
+        slower, np.where(present, speeds, 0.0).sum(axis=0) / np.maximum(present.sum(axis=0), 1)
+    )
+    pair_distance = mean(np.linalg.norm(positions[:, first] - positions[:, second], axis=2))
+    pair_difference = mean(np.linalg.norm(velocities[:, first] - velocities[:, second], axis=2))
+    pair_slower = mean(np.minimum(speeds[:, first], speeds[:, second]))
+    for rows, cols in ((first, second), (second, first)):
+        distance[rows, cols] = pair_distance
+        difference[rows, cols] = pair_difference
+        slower[rows, cols] = pair_slower
+    return samples, distance, difference, slower
+
+
+def _dense_means(
+    positions: FloatArray, velocities: FloatArray, present: BoolArray, samples: IntArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     both = present[:, :, None] & present[:, None, :]
-    samples = both.sum(axis=0)
     distance = np.linalg.norm(positions[:, :, None] - positions[:, None], axis=3)
     difference = np.linalg.norm(velocities[:, :, None] - velocities[:, None], axis=3)
     speeds = np.linalg.norm(velocities, axis=2)
@@ -282,10 +326,29 @@ def _window_means(
         result: FloatArray = np.where(both, values, 0.0).sum(axis=0) * scale
         return result
 
-    return samples.astype(np.int64), mean(distance), mean(difference), mean(slower)
+    return mean(distance), mean(difference), mean(slower)
 
 
-def pair_motion(history: MotionHistory, ids: object, *, window: float) -> PairMotion:
+def _close_pairs(
+    positions: FloatArray, present: BoolArray, within: float
+) -> tuple[IntArray, IntArray]:
+    """Column pairs ``i < j`` both present and closer than ``within`` in some sample."""
+    from scipy.spatial import cKDTree
+
+    found = [np.zeros((0, 2), dtype=np.int64)]
+    for sample in range(present.shape[0]):
+        columns = np.flatnonzero(present[sample])
+        if columns.size < 2:
+            continue
+        pairs = cKDTree(positions[sample, columns]).query_pairs(within, output_type="ndarray")
+        found.append(columns[pairs])
+    pairs = np.unique(np.sort(np.concatenate(found), axis=1), axis=0)
+    return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
+
+
+def pair_motion(
+    history: MotionHistory, ids: object, *, window: float, within: float | None = None
+) -> PairMotion:
     """Pairwise features of ``ids`` over the last ``window`` seconds of ``history``.
 
     Parameters
@@ -296,6 +359,10 @@ def pair_motion(history: MotionHistory, ids: object, *, window: float) -> PairMo
         The pedestrians to describe, in the order of the result's rows.
     window : float
         The newest sample and those at most this much older are averaged [s], >= 0.
+    within : float, optional
+        Only pairs closer than this [m] in some sample of the window get their means; the
+        others read distance and velocity difference ``inf`` (exact for thresholds up to it,
+        and fast in large crowds). Default: every pair.
     """
     wanted = integer_ids("ids", ids)
     window = validation.number("window", window, low=0.0, error=EdmError)
@@ -315,6 +382,7 @@ def pair_motion(history: MotionHistory, ids: object, *, window: float) -> PairMo
         history.positions[rows][:, columns],
         history.velocities[rows][:, columns],
         history.present[rows][:, columns],
+        within=within,
     )
     return PairMotion(
         ids=validation.frozen(wanted),
@@ -346,7 +414,9 @@ def group_motion(
         member.
     """
     config = GroupingConfig() if config is None else config
-    return pair_motion(history, ids, window=config.window).groups(config)
+    return pair_motion(history, ids, window=config.window, within=config.max_distance).groups(
+        config
+    )
 
 
 def group_pedestrians(

@@ -221,3 +221,31 @@ def test_groups_are_the_connected_components_of_the_links(seed, count):
     np.testing.assert_array_equal(labels[:, None] == labels, reference[:, None] == reference)
     first = [int(np.flatnonzero(labels == label)[0]) for label in range(labels.max(initial=-1) + 1)]
     assert first == sorted(first)  # numbered in order of each group's first member
+
+
+def test_pruned_pair_means_equal_the_dense_ones_where_a_threshold_can_pass():
+    """``within`` computes only pairs that come that close; the rest cannot pass a test."""
+    from sinav.edm.grouping import _window_means
+
+    rng = np.random.default_rng(21)
+    samples, count = 12, 60
+    positions = np.cumsum(rng.normal(0.0, 0.3, (samples, count, 2)), axis=0)
+    positions += rng.uniform(-6.0, 6.0, (1, count, 2))
+    velocities = rng.normal(0.0, 1.0, (samples, count, 2))
+    present = rng.random((samples, count)) > 0.15
+    dense = _window_means(positions, velocities, present)
+    pruned = _window_means(positions, velocities, present, within=2.0)
+    np.testing.assert_array_equal(dense[0], pruned[0])
+    close = dense[1] <= 2.0
+    assert close.sum() > count  # the test has pairs to compare
+    for full, fast in zip(dense[1:], pruned[1:], strict=True):
+        np.testing.assert_allclose(fast[close], full[close], rtol=1e-12, atol=1e-12)
+    assert np.all(pruned[1][~close] > 2.0)  # and no other pair looks close
+    history = edm.MotionHistory.empty()
+    for k in range(samples):
+        rows = np.flatnonzero(present[k] | (k == samples - 1))
+        history = history.appended(0.4 * k, rows, positions[k, rows], velocities[k, rows], keep=6.0)
+    ids = np.arange(count)
+    config = edm.GroupingConfig(window=6.0)
+    expected = edm.pair_motion(history, ids, window=6.0).groups(config)
+    np.testing.assert_array_equal(edm.group_motion(history, ids, config), expected)
