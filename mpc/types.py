@@ -273,7 +273,7 @@ class MpcConfig:
     max_iter: int | None = None
     polish: bool = False
     constraint_margin: float = 2e-3
-    time_limit_s: float = 0.02
+    time_limit_s: float = 0.05
     check_steps: int = 3
     heading_trust: float = 0.8
     surveillance_s_min: float = 0.9

@@ -321,8 +321,13 @@ class PlannerNode:
 
     # ------------------------------------------------------------------ setup helpers
     def _with_deadline(self, mpc_config: MpcConfig) -> MpcConfig:
-        """The solver gets at most 60 % of the cycle deadline."""
-        budget = 0.6 * self.config.service.deadline
+        """The planning cycle gets at most 80 % of the cycle deadline to start with.
+
+        ``time_limit_s`` bounds the whole :func:`sinav.cycle.plan_cycle` (prediction, building,
+        solving, checking, rescue); the rest of the deadline is for the inputs and publishing
+        (:meth:`_tune_solver_budget` then fits it to what they take).
+        """
+        budget = 0.8 * self.config.service.deadline
         if mpc_config.time_limit_s == 0.0 or mpc_config.time_limit_s > budget:
             return dataclasses.replace(mpc_config, time_limit_s=budget)
         return mpc_config
@@ -1224,7 +1229,9 @@ class PlannerNode:
             latency = self.commands_published_at - next_start
             if latency > deadline:
                 self.counters.deadline_misses += 1
-            self._tune_solver_budget(out, latency)
+            # the planning budget is fitted to the cycle's own work: a late start (the previous
+            # cycle's outputs) is not a reason to plan less, which would only brake more
+            self._tune_solver_budget(out, self.commands_published_at - max(started, next_start))
             next_start += period
             delay = next_start - self.clock()
             if delay < -period:  # more than a whole period behind: skip, do not burst
@@ -1238,17 +1245,19 @@ class PlannerNode:
     def _tune_solver_budget(self, out: CycleOutput, latency: float) -> None:
         """Give the solver what the rest of the cycle leaves of the deadline.
 
-        The solver's time limit starts at 60 % of the deadline (or the configured one if
-        smaller). Everything else on the way to the commands (inputs, prediction, building,
-        checking, a rescue, publishing, a late start) is measured on every planned cycle;
-        every 100 planned cycles the limit becomes the deadline less the worst of that overhead
-        over the last 200 and 2 ms, within [25 %, 100 %] of the starting limit (the worst, not a
-        percentile: the goal is at most 0.1 % late cycles). A change of more than 10 % rebuilds
-        the planner (1-2 ms, and one cold start).
+        The planning cycle's time limit (``time_limit_s``, which bounds the whole
+        :func:`sinav.cycle.plan_cycle`) starts at 80 % of the deadline (or the configured one if
+        smaller). Everything else on the way to the commands (inputs, publishing; ``latency``
+        counts from the cycle's actual start) is measured on every cycle that predicted and
+        planned, fallbacks included; every 100 of
+        them the limit becomes the deadline less the worst of that overhead over the last 200
+        and 2 ms, within [25 %, 100 %] of the starting limit (the worst, not a percentile: the
+        goal is at most 0.1 % late cycles). A change of more than 10 % rebuilds the planner
+        (1-2 ms, and one cold start).
         """
-        if out.stale or out.plan.solver == "braking":
+        if out.stale:
             return
-        self._overheads.append(latency - out.plan.timings.solve_ms * 1e-3)
+        self._overheads.append(latency - out.timings.total_ms * 1e-3)
         self._planned_since_tuning += 1
         if self._planned_since_tuning < 100:
             return

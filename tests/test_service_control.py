@@ -258,28 +258,27 @@ def test_the_solver_gets_what_the_rest_of_the_cycle_leaves_of_the_deadline(
     config = _config().with_overrides(listen=[f"tcp/127.0.0.1:{free_port()}"])  # 20 Hz: 40 ms
     with zenoh.open(planner_session_config(config)) as session:
         node = PlannerNode(config, session)
-        # the cap: 60 % of the deadline (24 ms) or MpcConfig's own limit if smaller (20 ms)
-        assert node.mpc_config.time_limit_s == pytest.approx(0.020)
+        # the cap: 80 % of the deadline (32 ms) or MpcConfig's own limit if smaller (50 ms)
+        assert node.mpc_config.time_limit_s == pytest.approx(0.032)
         planner = node.planner
 
-        def cycles(count, latency, solve_ms=5.0, solver="osqp"):
-            timings = SimpleNamespace(solve_ms=solve_ms)
-            out = SimpleNamespace(stale=False, plan=SimpleNamespace(solver=solver, timings=timings))
+        def cycles(count, latency, plan_ms=5.0, stale=False):
+            out = SimpleNamespace(stale=stale, timings=SimpleNamespace(total_ms=plan_ms))
             for _ in range(count):
                 node._tune_solver_budget(out, latency)
 
-        cycles(99, 0.030)  # 25 ms outside the solver: not yet re-tuned
-        assert node.mpc_config.time_limit_s == pytest.approx(0.020)
+        cycles(99, 0.030)  # 25 ms outside the planning cycle: not yet re-tuned
+        assert node.mpc_config.time_limit_s == pytest.approx(0.032)
         cycles(1, 0.030)
         assert node.mpc_config.time_limit_s == pytest.approx(0.040 - 0.025 - 0.002)
         assert node.planner is not planner and node.planner.config.time_limit_s == pytest.approx(
             0.013
         )
-        cycles(200, 0.010, solver="braking")  # fallbacks say nothing of the solver's share
+        cycles(200, 0.010, stale=True)  # stale cycles neither predict nor plan: not measured
         assert node.mpc_config.time_limit_s == pytest.approx(0.013)
         cycles(200, 0.008)  # 3 ms outside: back to the cap, never above it
-        assert node.mpc_config.time_limit_s == pytest.approx(0.020)
+        assert node.mpc_config.time_limit_s == pytest.approx(0.032)
         cycles(200, 0.060)  # an overloaded machine: never below a quarter of the cap
-        assert node.mpc_config.time_limit_s == pytest.approx(0.005)
+        assert node.mpc_config.time_limit_s == pytest.approx(0.008)
         assert node.status_message().counters["solver_budget_changes"] == 3
         node.shutdown()
