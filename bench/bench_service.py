@@ -31,6 +31,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import signal
 import socket
 import subprocess
@@ -169,6 +170,7 @@ def run(args: argparse.Namespace) -> dict:
             {
                 "seq": message["seq"],
                 "status": message["status"],
+                "reason": message.get("reason") or "",
                 "solve_ms": message["timings"]["solve_ms"],
                 "cycle_ms": message["cycle_timings"]["total_ms"],
             }
@@ -330,6 +332,16 @@ def _percentiles(values) -> dict:
     }
 
 
+def _reason_counts(plans: list[dict], top: int = 6) -> dict[str, int]:
+    """The most frequent fallback reasons, numbers masked ("cycle took # ms, ...")."""
+    counts: dict[str, int] = {}
+    for plan in plans:
+        if plan["status"].startswith("fallback"):
+            reason = re.sub(r"-?\d+(\.\d+)?", "#", plan["reason"].split(";")[0])[:120]
+            counts[reason] = counts.get(reason, 0) + 1
+    return dict(sorted(counts.items(), key=lambda item: -item[1])[:top])
+
+
 def _report(
     args,
     idle,
@@ -415,6 +427,7 @@ def _report(
             "cycle_ms": _percentiles([p["cycle_ms"] for p in plan_window]),
             "solve_ms": _percentiles([p["solve_ms"] for p in plan_window]),
             "statuses": {k: v for k, v in statuses.items() if v},
+            "fallback_reasons": _reason_counts(plan_window),
             "service_stage_ms_last_window": c1["stage_ms"],
             "service_step_ms_last_window": c1["cycle_ms"],
         },
@@ -517,6 +530,7 @@ def main(argv: list[str] | None = None) -> int:
         f"plan_cycle p50 {cyc['cycle_ms'].get('median', nan):.1f} ms "
         f"p99 {cyc['cycle_ms'].get('p99', nan):.1f} ms; statuses {cyc['statuses']}"
     )
+    print(f"fallback reasons {cyc['fallback_reasons']}")
     print(
         f"service step ms {cyc['service_step_ms_last_window']}; stages "
         f"{json.dumps(cyc['service_stage_ms_last_window'])}"

@@ -52,6 +52,12 @@ __all__ = ["Planner"]
 _LOG = logging.getLogger(__name__)
 
 
+#: Time kept free before ``time_limit_s`` for what follows the solve (check, rescue, fallback)
+#: at first [s]; it then follows the slowest recent tail, decaying by 20 % a cycle (among 200
+#: pedestrians a check takes 2-4 ms and a safe stop 2-5 ms on a 2-core machine).
+_INITIAL_TAIL_RESERVE_S = 4e-3
+
+
 class Planner:
     """Per-cycle MPC planner for a robot team (one QP per cycle, about the previous plan).
 
@@ -99,6 +105,9 @@ class Planner:
         self._guard: GuardState | None = None
         self.last_data: CycleData | None = None
         self.last_scene: CycleScene | None = None
+        # time kept free before the deadline for checking and a fallback [s]
+        self._tail_reserve = _INITIAL_TAIL_RESERVE_S
+        self._solve_estimate = 0.0  # the recent solves' time (assembly included) [s]
         if robot_count is not None:
             self._build(robot_count)
 
@@ -194,7 +203,9 @@ class Planner:
             ``time.perf_counter()`` when the caller's cycle began (default: now). The deadline
             ``MpcConfig.time_limit_s`` counts from it and bounds the whole cycle: the caller's
             work before this call (prediction), building, solving, checking and rescue. A
-            cycle past it returns a ``FALLBACK_DEADLINE`` plan (the safest way to rest).
+            solve that ends too late to check it and still fall back within the limit (the
+            time its check and fallback recently took) gives a ``FALLBACK_DEADLINE`` plan (the
+            safest way to rest), as does a plan checked past the limit.
 
         Returns
         -------
@@ -288,11 +299,14 @@ class Planner:
         self._assignment = decision.assignment
         self._guard = decision.guard
         limit = config.time_limit_s
+        # solving must end early enough for the check and a fallback to fit in the limit too
+        reserve = min(self._tail_reserve, 0.5 * limit)
         cycle = _Cycle(
             inputs=inputs,
             start=start,
             s_bound=float(decision.s_bound),
             deadline=start + limit if limit > 0 else math.inf,
+            cutoff=start + limit - reserve if limit > 0 else math.inf,
         )
         pointless = _precheck(config, robots, samples)
         if pointless is not None:
@@ -310,7 +324,17 @@ class Planner:
         scene = self._scene(cycle, decision, samples, applied)
         lin_controls = self._linearisation(robots, scene, samples, lin_controls, cold=warm is None)
         cycle.build_ms = (time.perf_counter() - build_start) * 1e3
+        if not cycle.left_for(0.5 * self._solve_estimate * 1e3):
+            self._solve_estimate *= 0.8  # a skipped solve lowers the estimate: retried soon
+            reason = (
+                f"no time left for a solve (about {self._solve_estimate * 1e3 / 0.8:.1f} ms) "
+                f"before the deadline of {config.time_limit_s * 1e3:.1f} ms"
+            )
+            return self._stop(cycle, scene, PlanStatus.FALLBACK_DEADLINE, reason)
+        solve_start = time.perf_counter()
         result, data = self._solve(cycle, scene, lin_controls)
+        took = time.perf_counter() - solve_start
+        self._solve_estimate = max(0.8 * self._solve_estimate, took)
         if warm is not None and self._strays(scene, result) and cycle.left_for(result.solve_ms):
             result, data = self._restart(cycle, scene, result, data)
         return self._accept(cycle, scene, result, data)
@@ -362,6 +386,12 @@ class Planner:
             mode=inputs.mode,
             timings=cycle.timings(),
             min_clearance=min_clearance,
+        )
+
+    def _late_reason(self, cycle: _Cycle) -> str:
+        return (
+            f"cycle took {cycle.elapsed_ms():.1f} ms, past its deadline of "
+            f"{self.config.time_limit_s * 1e3:.1f} ms (solve {cycle.solve_ms:.1f} ms)"
         )
 
     def _stop(self, cycle: _Cycle, scene: CycleScene, status: PlanStatus, reason: str) -> Plan:
@@ -503,9 +533,30 @@ class Planner:
         result: SolveResult,
         data: CycleData,
     ) -> Plan:
-        """Check the solver's answer; rescue a failed one, or fall back to braking."""
-        config, structure, inputs = self.config, self._structure, cycle.inputs
+        """:meth:`_judge`, timed: the time it takes is kept free before the next deadlines."""
+        began = time.perf_counter()
+        plan = self._judge(cycle, scene, result, data)
+        tail = time.perf_counter() - began
+        self._tail_reserve = max(0.8 * self._tail_reserve, tail, _INITIAL_TAIL_RESERVE_S)
+        return plan
+
+    def _judge(
+        self,
+        cycle: _Cycle,
+        scene: CycleScene,
+        result: SolveResult,
+        data: CycleData,
+    ) -> Plan:
+        """Check the solver's answer; rescue a failed one, or fall back to braking.
+
+        Checking or rescuing starts only before the cycle's cutoff (the deadline less the
+        time this tail recently took), so that even a failed check's fallback is made in time;
+        a plan that passes is used if it is done by the deadline itself.
+        """
+        structure, inputs = self._structure, cycle.inputs
         assert structure is not None and self._backend is not None
+        if cycle.past_cutoff():  # no time left to check and still fall back in time
+            return self._stop(cycle, scene, PlanStatus.FALLBACK_DEADLINE, self._late_reason(cycle))
         late = result.status is SolveStatus.TIME_LIMIT
         failure: tuple[PlanStatus, str] | None = None
         if result.status in _FAILED:
@@ -518,12 +569,8 @@ class Planner:
         if failure is None and result.y is not None:
             self._previous_y = result.y  # good duals start the next cycle, even a late one's
             self._dual_stamp = inputs.robots.stamp
-        if cycle.past_deadline():
-            reason = (
-                f"cycle took {cycle.elapsed_ms():.1f} ms, past its deadline of "
-                f"{config.time_limit_s * 1e3:.1f} ms (solve {cycle.solve_ms:.1f} ms)"
-            )
-            return self._stop(cycle, scene, PlanStatus.FALLBACK_DEADLINE, reason)
+        if cycle.past_deadline() or (failure is not None and cycle.past_cutoff()):
+            return self._stop(cycle, scene, PlanStatus.FALLBACK_DEADLINE, self._late_reason(cycle))
         if failure is not None:
             rescue_start = time.perf_counter()
             rescued = evasive_plan(structure, scene, result.x, inputs.s_min)
@@ -699,6 +746,7 @@ class _Cycle:
     iterations: int = 0
     sqp_done: int = 0
     deadline: float = math.inf  # time.perf_counter() by which the plan must be made
+    cutoff: float = math.inf  # the last time to start more work (the deadline less a reserve)
 
     def elapsed_ms(self) -> float:
         """Time since the cycle began [ms]."""
@@ -708,9 +756,13 @@ class _Cycle:
         """Whether the cycle's deadline has passed."""
         return time.perf_counter() > self.deadline
 
+    def past_cutoff(self) -> bool:
+        """Whether the time to start more work (and still fall back in time) has passed."""
+        return time.perf_counter() > self.cutoff
+
     def left_for(self, solve_ms: float) -> bool:
-        """Whether another solve like the last (``solve_ms``) fits before the deadline, twice."""
-        return time.perf_counter() + 2e-3 * solve_ms < self.deadline
+        """Whether another solve like the last (``solve_ms``) fits before the cutoff, twice."""
+        return time.perf_counter() + 2e-3 * solve_ms < self.cutoff
 
     def timings(self) -> PlanTimings:
         """Build, solve and total time so far [ms]."""

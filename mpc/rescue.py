@@ -34,7 +34,7 @@ from sinav.mpc.caps import spacing_caps
 from sinav.mpc.check import CheckedPlan, finalize, realised_caps, realised_rollout
 from sinav.mpc.geometry import nearest_on_segments
 from sinav.mpc.models import world_velocities
-from sinav.mpc.scene import CycleScene
+from sinav.mpc.scene import CrowdSamples, CycleScene, crowd_within
 from sinav.mpc.structure import QpStructure
 from sinav.mpc.terms.pedestrians import REST_SPEED
 from sinav.mpc.types import MpcConfig, RobotModel
@@ -105,26 +105,22 @@ def check_relaxed(
 def _di_candidates(config: MpcConfig, x0: np.ndarray, steps: int, hold: int) -> np.ndarray:
     """Controls (C, N, 2) of one double-integrator robot: brake, then push-and-brake fans."""
     dt, accel = config.dt, config.braking_accel
-    angles = 2.0 * np.pi * np.arange(_DIRECTIONS) / _DIRECTIONS
-    push = accel * np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (D, 2)
+    push = accel * np.exp(2j * np.pi * np.arange(_DIRECTIONS) / _DIRECTIONS)  # (D,) complex
     count = _DIRECTIONS + 1
-    controls = np.zeros((count, steps, 2))
-    velocity = np.repeat(x0[None, 2:], count, axis=0)
-    for k in range(steps):
-        speed = np.linalg.norm(velocity, axis=-1)
-        direction = velocity / np.maximum(speed, 1e-12)[:, None]
-        brake = -direction * np.minimum(accel, speed / dt)[:, None]
-        u = brake.copy()
+    controls = np.zeros((count, steps), dtype=np.complex128)
+    velocity = np.full(count, complex(x0[2], x0[3]))
+    for k in range(steps):  # velocities as complex numbers: cheap per step
+        speed = np.abs(velocity)
+        u = -velocity / np.maximum(speed, 1e-12) * np.minimum(accel, speed / dt)
         if k < hold:
             u[1:] = push
         new = velocity + dt * u
-        norm = np.linalg.norm(new, axis=-1)
+        norm = np.abs(new)
         over = norm > config.max_speed
-        new[over] *= (config.max_speed / norm[over])[:, None]
-        u = (new - velocity) / dt
-        controls[:, k] = u
+        new = np.where(over, new * config.max_speed / np.maximum(norm, 1e-12), new)
+        controls[:, k] = (new - velocity) / dt
         velocity = new
-    return controls
+    return np.stack([controls.real, controls.imag], axis=-1)
 
 
 def _unicycle_candidates(config: MpcConfig, steps: int, hold: int) -> np.ndarray:
@@ -138,13 +134,26 @@ def _unicycle_candidates(config: MpcConfig, steps: int, hold: int) -> np.ndarray
     return controls
 
 
+def _nearby(
+    config: MpcConfig, scene: CycleScene, x0: np.ndarray, positions: np.ndarray
+) -> CrowdSamples:
+    """The pedestrians that can bring a candidate's clearance (C, N+1, 2) under the cap.
+
+    Clearances are only compared up to :data:`_CLEARANCE_CAP` (and below zero), so a
+    pedestrian farther than the candidates' reach plus contact distance plus the cap from the
+    robot at every step changes no score: leaving it out is exact, and a dense crowd's far
+    side costs nothing.
+    """
+    reach = float(np.linalg.norm(positions - x0[:2], axis=-1).max())
+    return crowd_within(scene.crowd, x0[:2], reach + config.collision_distance + _CLEARANCE_CAP)
+
+
 def _clearance(
-    config: MpcConfig, scene: CycleScene, positions: np.ndarray, steps: int
+    config: MpcConfig, scene: CycleScene, crowd: CrowdSamples, positions: np.ndarray, steps: int
 ) -> np.ndarray:
     """Smallest pedestrian / obstacle clearance of candidate paths (C, N+1, 2) over steps."""
     part = positions[:, 1 : steps + 1]
     clearance = np.full(part.shape[0], np.inf)
-    crowd = scene.crowd
     if crowd.count:
         offsets = part[:, None] - crowd.means[None, :, : part.shape[1]]
         distance = np.sqrt(np.einsum("cpki,cpki->cpk", offsets, offsets))
@@ -182,8 +191,9 @@ def evasive_plan(
             config, np.repeat(x0[None], options.shape[0], axis=0), options
         )
         positions = states[:, :, :2]
-        near = _clearance(config, scene, positions, config.check_steps)
-        far = _clearance(config, scene, positions, steps)
+        crowd = _nearby(config, scene, x0, positions)
+        near = _clearance(config, scene, crowd, positions, config.check_steps)
+        far = _clearance(config, scene, crowd, positions, steps)
         if i:
             others = chosen_paths[:i]
             gaps = np.linalg.norm(positions[:, None] - others[None], axis=-1)  # (C, i, N+1)
@@ -212,23 +222,18 @@ def _di_stops(config: MpcConfig, x0: np.ndarray, steps: int) -> np.ndarray:
     side; the last step of a stop takes exactly what is left of the speed.
     """
     dt, accel = config.dt, config.braking_accel
-    turns = np.deg2rad(np.asarray(STOP_TURNS))
-    count = turns.size
-    controls = np.zeros((count, steps, 2))
-    velocity = np.repeat(x0[None, 2:], count, axis=0)
-    cos, sin = np.cos(turns), np.sin(turns)
-    for k in range(steps):
-        speed = np.linalg.norm(velocity, axis=-1)
-        back = -velocity / np.maximum(speed, 1e-12)[:, None]
-        turned = np.stack(
-            [cos * back[:, 0] - sin * back[:, 1], sin * back[:, 0] + cos * back[:, 1]], 1
-        )
-        u = accel * turned
+    cos = np.cos(np.deg2rad(np.asarray(STOP_TURNS)))
+    turn = np.exp(1j * np.deg2rad(np.asarray(STOP_TURNS)))  # rotations as complex numbers
+    controls = np.zeros((turn.size, steps), dtype=np.complex128)
+    velocity = np.full(turn.size, complex(x0[2], x0[3]))
+    for k in range(steps):  # complex scalars per candidate: 20 steps cost microseconds
+        speed = np.abs(velocity)
+        u = -accel * turn * velocity / np.maximum(speed, 1e-12)
         last = speed <= accel * dt * np.maximum(cos, 1e-3)
         u[last] = -velocity[last] / dt
         controls[:, k] = u
         velocity = velocity + dt * u
-    return controls
+    return np.stack([controls.real, controls.imag], axis=-1)
 
 
 def _unicycle_stops(config: MpcConfig, x0: np.ndarray, steps: int) -> np.ndarray:
@@ -240,13 +245,12 @@ def _unicycle_stops(config: MpcConfig, x0: np.ndarray, steps: int) -> np.ndarray
     return controls
 
 
-def _moving_clearance(config: MpcConfig, scene: CycleScene, states: np.ndarray) -> np.ndarray:
+def _moving_clearance(config: MpcConfig, crowd: CrowdSamples, states: np.ndarray) -> np.ndarray:
     """Smallest clearance (C,) to any predicted pedestrian over the steps a path is moving."""
     positions = states[:, :, :2]
     speeds = np.linalg.norm(world_velocities(config.model, states), axis=-1)
     moving = (speeds[:, :-1] > REST_SPEED) | (speeds[:, 1:] > REST_SPEED)  # (C, N)
     clearance = np.full(states.shape[0], np.inf)
-    crowd = scene.crowd
     if crowd.count:
         steps = positions.shape[1] - 1
         track = np.concatenate([crowd.now[:, None], crowd.means[:, :steps]], axis=1)
@@ -279,7 +283,8 @@ def safe_stop(structure: QpStructure, scene: CycleScene) -> np.ndarray:
         states, controls = realised_rollout(
             config, np.repeat(x0[None], options.shape[0], axis=0), options
         )
-        clearance = np.minimum(_moving_clearance(config, scene, states), _CLEARANCE_CAP)
+        crowd = _nearby(config, scene, x0, states[:, :, :2])
+        clearance = np.minimum(_moving_clearance(config, crowd, states), _CLEARANCE_CAP)
         if i:
             gaps = np.linalg.norm(states[:, None, 1:, :2] - chosen_paths[None, :i, 1:], axis=-1)
             clearance = np.minimum(clearance, gaps.min(axis=(1, 2)) - 2.0 * config.robot_radius)

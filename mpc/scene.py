@@ -65,6 +65,26 @@ class CrowdSamples:
         return int(self.ids.shape[0])
 
 
+def crowd_within(crowd: CrowdSamples, origin: np.ndarray, radius: float) -> CrowdSamples:
+    """The pedestrians whose predicted track comes within ``radius`` [m] of ``origin`` (2,).
+
+    Now or at some step 1..N; every other one stays farther than that the whole time. Exact
+    pruning for geometric checks over paths that stay within ``radius - d`` of
+    ``origin``: a pedestrian left out is farther than ``d`` from every point of them.
+    """
+    if crowd.count == 0:
+        return crowd
+    gaps = np.minimum(
+        np.linalg.norm(crowd.now - origin, axis=-1),
+        np.linalg.norm(crowd.means - origin, axis=-1).min(axis=1),
+    )
+    keep = gaps <= radius
+    if keep.all():
+        return crowd
+    means, covariances = crowd.means[keep], crowd.covariances[keep]
+    return CrowdSamples(crowd.ids[keep], crowd.now[keep], means, covariances)
+
+
 def crowd_at(crowd: PredictedCrowd, *, stamp: float, dt: float, steps: int) -> CrowdSamples:
     """Resample a prediction at ``stamp + k dt`` (linear interpolation, linear extrapolation).
 

@@ -366,13 +366,20 @@ def test_the_deadline_bounds_the_whole_cycle_from_when_the_caller_began() -> Non
     # the caller spent the whole budget before planning (prediction): the cycle is late
     late = planner.plan(states, crowd, [[5.0, 0.0]], s_min=0.5, started=time.perf_counter() - 0.06)
     assert late.status is mpc.PlanStatus.FALLBACK_DEADLINE
-    assert "past its deadline of 50.0 ms" in late.reason
-    assert late.timings.total_ms >= 60.0
+    assert "no time left for a solve" in late.reason and "deadline of 50.0 ms" in late.reason
+    assert late.timings.total_ms >= 60.0 and late.timings.solve_ms == 0.0  # not even tried
     speeds = np.linalg.norm(late.velocities[0], axis=1)
     assert np.all(np.diff(speeds) <= 1e-9) and speeds[-1] <= 1e-9  # brakes to rest
     # a cycle that begins now has the time and plans normally
     fresh = planner.plan(states, crowd, [[5.0, 0.0]], s_min=0.5)
     assert fresh.status is mpc.PlanStatus.OPTIMAL, fresh.reason
+    # 3 ms left: less than the time kept for checking and falling back (at least 4 ms), so
+    # the planner brakes at once rather than solve and fall back after the limit
+    short = planner.plan(
+        states, crowd, [[5.0, 0.0]], s_min=0.5, started=time.perf_counter() - 0.047
+    )
+    assert short.status is mpc.PlanStatus.FALLBACK_DEADLINE
+    assert short.timings.solve_ms == 0.0 and "no time left for a solve" in short.reason
     # the deadline is not the solve's alone: a limit shorter than any cycle always falls back
     tight = mpc.Planner(dataclasses.replace(config, time_limit_s=1e-6), robot_count=1)
     assert tight.plan(states, crowd, [[5.0, 0.0]], s_min=0.5).status is (

@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from sinav import edm, mpc
-from sinav.mpc.rescue import evasive_plan, relaxed_bound
-from sinav.mpc.scene import crowd_at, make_scene
+from sinav.mpc import rescue
+from sinav.mpc.rescue import evasive_plan, relaxed_bound, safe_stop
+from sinav.mpc.scene import crowd_at, crowd_within, make_scene
 from sinav.mpc.structure import build_structure
+from sinav.mpc.terms.pedestrians import REST_SPEED, moving_contact
 from sinav.prediction import PredictedCrowd
 
 FAST = {"horizon": 12, "time_limit_s": 0.0}
@@ -239,3 +241,79 @@ def test_robots_closing_in_get_the_spacing_they_cannot_avoid() -> None:
     assert caps_for([[0.0, 0.0], [0.0, -closing]])[3] == pytest.approx(expected)
     apart = 1.0 - (1.4 - config.robot_clearance) / config.robot_spread  # moving apart: as now
     assert caps_for([[0.0, 0.0], [0.0, closing]])[3] == pytest.approx(apart)
+
+
+def _dense_moving_contact(config, scene, states):
+    """Reference for :func:`moving_contact`: every robot, pedestrian and step, in loops."""
+    crowd = scene.crowd
+    velocities = mpc.models.world_velocities(config.model, states)
+    speeds = np.linalg.norm(velocities, axis=-1)
+    for i in range(states.shape[0]):
+        for p in range(crowd.count):
+            if not scene.candidates[i, p]:
+                continue
+            track = np.concatenate([crowd.now[p][None], crowd.means[p]], axis=0)
+            for k in range(states.shape[1] - 1):
+                if max(speeds[i, k], speeds[i, k + 1]) <= REST_SPEED:
+                    continue
+                start = states[i, k, :2] - track[k]
+                change = (states[i, k + 1, :2] - states[i, k, :2]) - (track[k + 1] - track[k])
+                tau = np.clip(-start @ change / max(change @ change, 1e-12), 0.0, 1.0)
+                if np.linalg.norm(start + tau * change) < config.collision_distance:
+                    return i, int(crowd.ids[p]), k + 1
+    return None
+
+
+def test_pruning_far_pedestrians_changes_no_fallback_or_check(monkeypatch) -> None:
+    # A dense random crowd around a moving team: safe_stop and evasive_plan leave out the
+    # pedestrians that cannot change a score, the moving-contact check those outside the
+    # selection radius; switched off (everyone kept) the rescue gives the very same controls,
+    # and the check agrees with a loop over every robot, pedestrian and step.
+    config = mpc.MpcConfig(**FAST)
+    structure = build_structure(config, 3)
+    rng = np.random.default_rng(7)
+    states = mpc.RobotStates(
+        positions=[[0.0, 0.0], [1.2, 0.3], [-1.0, 1.0]],
+        velocities=[[1.0, 0.2], [0.8, -0.4], [0.0, 1.1]],
+    )
+    peds = rng.uniform(-12.0, 12.0, (400, 2))
+    peds = peds[np.linalg.norm(peds - [0.0, 0.5], axis=1) > 2.5][:200]  # room to evade
+    crowd = _crowd(config, peds, rng.normal(0.0, 0.8, (200, 2)))
+    samples = crowd_at(crowd, stamp=0.0, dt=config.dt, steps=config.horizon)
+    scene = make_scene(
+        config,
+        robots=states,
+        samples=samples,
+        paths=tuple(np.array([[8.0, y]]) for y in (0.0, 1.0, 2.0)),
+        obstacles=(),
+        s_bound=0.5,
+        caps=config.nominal_caps.as_array(),
+        applied=np.zeros((3, 2)),
+        reference_speed=config.max_speed,
+    )
+    assert crowd_within(samples, scene.x0[0, :2], 3.0).count < 50  # it does prune
+
+    def rescue_controls():
+        evasive = evasive_plan(structure, scene, None, 0.5)
+        return safe_stop(structure, scene), None if evasive is None else evasive[0].controls
+
+    pruned = rescue_controls()
+    monkeypatch.setattr(rescue, "crowd_within", lambda crowd, origin, radius: crowd)
+    dense = rescue_controls()
+    np.testing.assert_array_equal(pruned[0], dense[0])
+    assert pruned[1] is not None and dense[1] is not None
+    np.testing.assert_array_equal(pruned[1], dense[1])
+
+    touched = 0
+    for _ in range(20):  # random walks from the robots' states, some of them into someone
+        steps = rng.normal(0.0, 0.25, (3, config.horizon, 4))
+        states_path = np.concatenate([scene.x0[:, None], scene.x0[:, None] + steps.cumsum(1)], 1)
+        verdict = moving_contact(config, scene, states_path)
+        expected = _dense_moving_contact(config, scene, states_path)
+        assert (verdict is None) == (expected is None)
+        if expected is not None:
+            touched += 1
+            i, pedestrian, k = expected
+            assert verdict.startswith(f"robot {i} would touch predicted pedestrian {pedestrian} ")
+            assert f"at step {k} " in verdict
+    assert touched > 0

@@ -323,11 +323,13 @@ def moving_contact(config: MpcConfig, scene: CycleScene, states: np.ndarray) -> 
     crowd = scene.crowd
     if crowd.count == 0 or not scene.candidates.any():
         return None
+    counted = np.flatnonzero(scene.candidates.any(axis=0))  # only these can touch: skip the rest
+    candidates = scene.candidates[:, counted]
     positions = states[:, :, :2]  # (M, N + 1, 2)
     speeds = np.linalg.norm(world_velocities(config.model, states), axis=-1)  # (M, N + 1)
     moving = (speeds[:, :-1] > REST_SPEED) | (speeds[:, 1:] > REST_SPEED)  # (M, N)
     steps = positions.shape[1] - 1
-    track = np.concatenate([crowd.now[:, None], crowd.means[:, :steps]], axis=1)  # (P, N + 1, 2)
+    track = np.concatenate([crowd.now[counted, None], crowd.means[counted, :steps]], axis=1)
     start = positions[:, None, :-1] - track[None, :, :-1]  # (M, P, N, 2)
     change = (positions[:, None, 1:] - positions[:, None, :-1]) - (
         track[None, :, 1:] - track[None, :, :-1]
@@ -335,12 +337,12 @@ def moving_contact(config: MpcConfig, scene: CycleScene, states: np.ndarray) -> 
     length2 = np.einsum("mpki,mpki->mpk", change, change)
     tau = np.clip(-np.einsum("mpki,mpki->mpk", start, change) / np.maximum(length2, 1e-12), 0, 1)
     closest = np.linalg.norm(start + tau[..., None] * change, axis=-1)  # (M, P, N)
-    touching = (closest < config.collision_distance) & moving[:, None] & scene.candidates[..., None]
+    touching = (closest < config.collision_distance) & moving[:, None] & candidates[..., None]
     if not touching.any():
         return None
     i, p, k = (int(v[0]) for v in np.nonzero(touching))
     return (
-        f"robot {i} would touch predicted pedestrian {int(crowd.ids[p])} while moving, "
+        f"robot {i} would touch predicted pedestrian {int(crowd.ids[counted[p]])} while moving, "
         f"at step {k + 1} ({float(closest[i, p, k]):.3f} m < {config.collision_distance:.3f} m)"
     )
 
