@@ -219,6 +219,8 @@ class Planner:
             Bad arguments (shapes, NaN, ``s_min`` outside [0, 1], unknown mode).
         """
         start = time.perf_counter() if started is None else float(started)
+        if not math.isfinite(start):
+            raise ProblemShapeError(f"started: expected a finite time.perf_counter(); got {started}")
         inputs = validate_inputs(
             robots,
             crowd,

@@ -308,10 +308,10 @@ class ServiceSettings(_Checked, frozen=True, kw_only=True, forbid_unknown_fields
         Cycle rate [Hz].
     deadline_ms : float
         Budget from a cycle's scheduled start to its commands being published [ms]; 0 = 80 %
-        of the period. Later commands count as deadline misses. The planning cycle (which
-        ``[mpc] time_limit_s`` bounds whole) gets at most 80 % of it (or ``time_limit_s`` if
-        smaller), less when the rest of the cycle needs more (see
-        :meth:`service.node.PlannerNode._tune_solver_budget`).
+        of the period. Later commands count as deadline misses. Planning (``[mpc]
+        time_limit_s``, counted from the scheduled start: inputs and the whole planning cycle)
+        gets at most 80 % of it (or ``time_limit_s`` if smaller), less when publishing needs
+        more (see :meth:`service.node.PlannerNode._tune_solver_budget`).
     time_jump_tolerance : float
         A source's stamps may drift from its receive times by at most this [s] between two
         messages; a larger jump (a simulator restart, a clock set an hour ahead) resets that

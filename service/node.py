@@ -276,6 +276,7 @@ class PlannerNode:
         self._ros_seq = 0
         self._stopped = False
         self.commands_published_at = -math.inf  # monotonic time of the latest commands [s]
+        self.planned_at = -math.inf  # monotonic time the latest planning ended [s]
         self._due = {"crowd": False, "groups": False}
         self.group_history = edm.MotionHistory.empty()
         self._sampled: PredictedCrowd | None = None  # the crowd of the newest history sample
@@ -321,11 +322,12 @@ class PlannerNode:
 
     # ------------------------------------------------------------------ setup helpers
     def _with_deadline(self, mpc_config: MpcConfig) -> MpcConfig:
-        """The planning cycle gets at most 80 % of the cycle deadline to start with.
+        """Planning gets at most 80 % of the cycle deadline to start with.
 
-        ``time_limit_s`` bounds the whole :func:`sinav.cycle.plan_cycle` (prediction, building,
-        solving, checking, rescue); the rest of the deadline is for the inputs and publishing
-        (:meth:`_tune_solver_budget` then fits it to what they take).
+        ``time_limit_s`` counts from the cycle's scheduled start and bounds reading the inputs
+        and the whole :func:`sinav.cycle.plan_cycle` (prediction, building, solving, checking,
+        rescue); the rest of the deadline is for publishing the commands
+        (:meth:`_tune_solver_budget` then fits it to what that takes).
         """
         budget = 0.8 * self.config.service.deadline
         if mpc_config.time_limit_s == 0.0 or mpc_config.time_limit_s > budget:
@@ -852,6 +854,9 @@ class PlannerNode:
         """
         now = self.clock()
         scheduled = now if scheduled is None else scheduled
+        # the planning limit counts from the scheduled start: reading the inputs and a late
+        # start are inside it, so whatever they take is what the planner does not get
+        started = time.perf_counter() - max(0.0, now - scheduled)
         stages = self.counters.stage_ms
         self._apply_config()
         self._apply_goals()
@@ -875,13 +880,14 @@ class PlannerNode:
                     config=self.config.cycle,
                     track_age=now - self._track_received,
                     robot_age=robot_age,
+                    started=started,
                 )
         except Exception as error:  # last resort: never leave the robots without a command
             log.exception("planning cycle failed")
             self.counters.cycle_errors += 1
             self.counters.reject("cycle", "error", f"{type(error).__name__}: {error}")
             out = self._error_output(robots, stamp, f"cycle error: {type(error).__name__}: {error}")
-        planned = self.clock()
+        planned = self.planned_at = self.clock()
         stages["plan"].append((planned - mark) * 1e3)
         self._publish(out)
         published = self.clock()
@@ -1229,9 +1235,7 @@ class PlannerNode:
             latency = self.commands_published_at - next_start
             if latency > deadline:
                 self.counters.deadline_misses += 1
-            # the planning budget is fitted to the cycle's own work: a late start (the previous
-            # cycle's outputs) is not a reason to plan less, which would only brake more
-            self._tune_solver_budget(out, self.commands_published_at - max(started, next_start))
+            self._tune_solver_budget(out, self.commands_published_at - self.planned_at)
             next_start += period
             delay = next_start - self.clock()
             if delay < -period:  # more than a whole period behind: skip, do not burst
@@ -1242,22 +1246,22 @@ class PlannerNode:
             if delay > 0.0:
                 stop_event.wait(delay)
 
-    def _tune_solver_budget(self, out: CycleOutput, latency: float) -> None:
-        """Give the solver what the rest of the cycle leaves of the deadline.
+    def _tune_solver_budget(self, out: CycleOutput, after_planning: float) -> None:
+        """Give the planner what publishing the commands leaves of the deadline.
 
-        The planning cycle's time limit (``time_limit_s``, which bounds the whole
-        :func:`sinav.cycle.plan_cycle`) starts at 80 % of the deadline (or the configured one if
-        smaller). Everything else on the way to the commands (inputs, publishing; ``latency``
-        counts from the cycle's actual start) is measured on every cycle that predicted and
-        planned, fallbacks included; every 100 of
-        them the limit becomes the deadline less the worst of that overhead over the last 200
-        and 2 ms, within [25 %, 100 %] of the starting limit (the worst, not a percentile: the
-        goal is at most 0.1 % late cycles). A change of more than 10 % rebuilds the planner
-        (1-2 ms, and one cold start).
+        The planning time limit (``time_limit_s``) counts from the cycle's scheduled start, so
+        it covers reading the inputs, a late start and the whole :func:`sinav.cycle.plan_cycle`
+        (the planner brakes rather than overrun it). It starts at 80 % of the deadline (or the
+        configured one if smaller). What follows planning on the way to the commands
+        (``after_planning`` [s]: encoding and publishing them) is measured on every cycle that
+        planned; every 100 of them the limit becomes the deadline less the worst of that over
+        the last 200 and 2 ms, within [25 %, 100 %] of the starting limit (the worst, not a
+        percentile: the goal is at most 0.1 % late cycles). A change of more than 10 %
+        rebuilds the planner (1-2 ms, and one cold start).
         """
         if out.stale:
             return
-        self._overheads.append(latency - out.timings.total_ms * 1e-3)
+        self._overheads.append(after_planning)
         self._planned_since_tuning += 1
         if self._planned_since_tuning < 100:
             return

@@ -324,6 +324,7 @@ def plan_cycle(
     config: CycleConfig | None = None,
     track_age: float | None = None,
     robot_age: float | None = None,
+    started: float | None = None,
 ) -> CycleOutput:
     """Run one planning cycle: watchdog, prediction, plan.
 
@@ -346,6 +347,11 @@ def plan_cycle(
     track_age, robot_age : float, optional
         Ages of the newest pedestrian input and robot state [s]; by default
         ``stamp - source.stamp`` and ``stamp - robots.stamp``; inf means never received.
+    started : float, optional
+        ``time.perf_counter()`` when the caller's cycle began (default: this call). The
+        planner's ``MpcConfig.time_limit_s`` counts from it, so the caller's own work before
+        the call (reading inputs, a late start) is inside the limit (see
+        :meth:`mpc.Planner.plan`). The timings count from this call.
 
     Returns
     -------
@@ -353,7 +359,8 @@ def plan_cycle(
         Never raises for stale input or numerical trouble; bad ``task`` or mismatched shapes
         raise the :class:`ValueError` subclasses of :mod:`mpc` and :mod:`service`.
     """
-    started = time.perf_counter()
+    began = time.perf_counter()
+    started = began if started is None else float(started)
     config = CycleConfig() if config is None else config
     horizon, dt = planner.config.horizon, planner.config.dt
     if track_age is None:
@@ -392,7 +399,7 @@ def plan_cycle(
             mode=task.mode,
         )
         planner.reset()  # the previous plan no longer describes where the robots are going
-        total = (time.perf_counter() - started) * 1e3
+        total = (time.perf_counter() - began) * 1e3
         return CycleOutput(
             plan=plan,
             crowd=PredictedCrowd.empty(horizon=horizon, dt=dt, stamp=stamp),
@@ -437,9 +444,9 @@ def plan_cycle(
         track_age=track_age,
         robot_age=robot_age,
         timings=CycleTimings(
-            prediction_ms=(predicted - started) * 1e3,
+            prediction_ms=(predicted - began) * 1e3,
             planning_ms=(planned - predicted) * 1e3,
-            total_ms=(planned - started) * 1e3,
+            total_ms=(planned - began) * 1e3,
         ),
     )
 

@@ -262,23 +262,61 @@ def test_the_solver_gets_what_the_rest_of_the_cycle_leaves_of_the_deadline(
         assert node.mpc_config.time_limit_s == pytest.approx(0.032)
         planner = node.planner
 
-        def cycles(count, latency, plan_ms=5.0, stale=False):
-            out = SimpleNamespace(stale=stale, timings=SimpleNamespace(total_ms=plan_ms))
+        def cycles(count, after_planning, stale=False):
+            out = SimpleNamespace(stale=stale)
             for _ in range(count):
-                node._tune_solver_budget(out, latency)
+                node._tune_solver_budget(out, after_planning)
 
-        cycles(99, 0.030)  # 25 ms outside the planning cycle: not yet re-tuned
+        cycles(99, 0.025)  # 25 ms from planning to commands: not yet re-tuned
         assert node.mpc_config.time_limit_s == pytest.approx(0.032)
-        cycles(1, 0.030)
+        cycles(1, 0.025)
         assert node.mpc_config.time_limit_s == pytest.approx(0.040 - 0.025 - 0.002)
         assert node.planner is not planner and node.planner.config.time_limit_s == pytest.approx(
             0.013
         )
-        cycles(200, 0.010, stale=True)  # stale cycles neither predict nor plan: not measured
+        cycles(200, 0.001, stale=True)  # stale cycles neither predict nor plan: not measured
         assert node.mpc_config.time_limit_s == pytest.approx(0.013)
-        cycles(200, 0.008)  # 3 ms outside: back to the cap, never above it
+        cycles(200, 0.003)  # 3 ms: back to the cap, never above it
         assert node.mpc_config.time_limit_s == pytest.approx(0.032)
-        cycles(200, 0.060)  # an overloaded machine: never below a quarter of the cap
+        cycles(200, 0.055)  # an overloaded machine: never below a quarter of the cap
         assert node.mpc_config.time_limit_s == pytest.approx(0.008)
         assert node.status_message().counters["solver_budget_changes"] == 3
+        node.shutdown()
+
+
+def test_the_planning_limit_counts_from_the_scheduled_start(free_port, open_peer):
+    """A cycle that starts later than its budget brakes at once and still publishes."""
+    import zenoh
+
+    from sinav import mpc
+    from sinav.service.node import PlannerNode
+    from sinav.service.zenoh_config import planner_session_config
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    config = _config(watchdog={"max_track_age": 5.0, "max_robot_age": 5.0}).with_overrides(
+        listen=[endpoint]
+    )
+    with zenoh.open(planner_session_config(config)) as session:
+        node = PlannerNode(config, session)
+        peer = open_peer(endpoint)
+        assert peer.matched(f"{PREFIX}/tracks") and peer.matched(f"{PREFIX}/robots/r0/state")
+        stamp = time.time()
+        peer.put(f"{PREFIX}/tracks", {"v": 1, "stamp": stamp, "pedestrians": [[1, 6, 6, 0, 0]]})
+        peer.put(
+            f"{PREFIX}/robots/r0/state",
+            {"v": 1, "stamp": stamp, "position": [0.0, 0.0], "velocity": [0.0, 0.0]},
+        )
+        deadline = time.monotonic() + 5
+        while (out := node.step()).stale:  # cycles until both inputs arrived
+            assert time.monotonic() < deadline, "inputs not planned on"
+        assert out.plan.status is mpc.PlanStatus.OPTIMAL, out.plan.reason
+        budget = node.mpc_config.time_limit_s
+        published = node.commands_published_at
+        late = node.step(scheduled=node.clock() - budget - 0.002)  # started past its budget
+        assert late.plan.status is mpc.PlanStatus.FALLBACK_DEADLINE
+        assert "no time left for a solve" in late.plan.reason
+        assert late.plan.timings.solve_ms == 0.0
+        assert node.commands_published_at > published  # the braking commands went out
+        on_time = node.step()
+        assert on_time.plan.status is mpc.PlanStatus.OPTIMAL, on_time.plan.reason
         node.shutdown()
