@@ -428,6 +428,7 @@ def _report(
             "solve_ms": _percentiles([p["solve_ms"] for p in plan_window]),
             "statuses": {k: v for k, v in statuses.items() if v},
             "fallback_reasons": _reason_counts(plan_window),
+            "last_late_cycles": c1.get("last_late_cycles", []),
             "service_stage_ms_last_window": c1["stage_ms"],
             "service_step_ms_last_window": c1["cycle_ms"],
         },

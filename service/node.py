@@ -143,6 +143,8 @@ class Counters:
             for stage in ("inputs", "plan", "publish", "crowd", "groups", "queries")
         }
         self.deferred: collections.Counter[str] = collections.Counter()
+        # where the time of the latest late cycles went [ms], to tell load from a slow stage
+        self.late_cycles: collections.deque[dict[str, Any]] = collections.deque(maxlen=errors)
 
     def reject(self, channel: str, reason: str, message: str) -> None:
         """Count a dropped message and remember why."""
@@ -191,6 +193,7 @@ class Counters:
                 for stage, values in self.stage_ms.items()
             },
             "last_errors": list(self.errors),
+            "last_late_cycles": list(self.late_cycles),
         }
 
 
@@ -1235,6 +1238,8 @@ class PlannerNode:
             latency = self.commands_published_at - next_start
             if latency > deadline:
                 self.counters.deadline_misses += 1
+                late = self._late_cycle(started - next_start, latency, out)
+                self.counters.late_cycles.append(late)
             self._tune_solver_budget(out, self.commands_published_at - self.planned_at)
             next_start += period
             delay = next_start - self.clock()
@@ -1245,6 +1250,20 @@ class PlannerNode:
                 delay = next_start - self.clock()
             if delay > 0.0:
                 stop_event.wait(delay)
+
+    def _late_cycle(self, late_start: float, latency: float, out: CycleOutput) -> dict[str, Any]:
+        """Where the time of a cycle that missed its deadline went [ms]."""
+        stages = self.counters.stage_ms
+        return {
+            "seq": self._seq,
+            "latency_ms": latency * 1e3,
+            "late_start_ms": late_start * 1e3,
+            "inputs_ms": stages["inputs"][-1],
+            "plan_ms": stages["plan"][-1],
+            "publish_ms": (self.commands_published_at - self.planned_at) * 1e3,
+            "status": out.status.value,
+            "reason": (out.reason or out.plan.reason)[:200],
+        }
 
     def _tune_solver_budget(self, out: CycleOutput, after_planning: float) -> None:
         """Give the planner what publishing the commands leaves of the deadline.
