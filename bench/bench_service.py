@@ -2,7 +2,7 @@
 
 Usage: ``python -m sinav.bench.bench_service [--duration 60] [--idle 10] [--pedestrians 200]
 [--robots 3] [--input-rate 30] [--rate 20] [--service-nice 0] [--service-realtime 0]
-[--json PATH]``.
+[--json PATH] [--record LABEL]``.
 
 ``sinav serve`` runs as a separate process (its own interpreter, as deployed), on a loopback
 TCP endpoint with scouting off. This process plays the world: ``--pedestrians`` walkers (constant
@@ -500,6 +500,13 @@ def main(argv: list[str] | None = None) -> int:
         "(1-99, root; 0 = off), as a robot computer would run its planner",
     )
     parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    parser.add_argument(
+        "--record",
+        metavar="LABEL",
+        default=None,
+        help="store the report under LABEL in bench/results/service.json (the README table: "
+        "python -m sinav.bench.service_table --render)",
+    )
     args = parser.parse_args(argv)
     report = run(args)
     lat = report["latency_ms"]
@@ -549,6 +556,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=2))
+    if args.record is not None:
+        from sinav.bench.service_table import RESULTS_PATH, record
+
+        record(report, args.record)
+        print(f"recorded as {args.record!r} in {RESULTS_PATH}", file=sys.stderr)
     return 0
 
 

@@ -444,8 +444,14 @@ def render(results: dict) -> str:
     return "\n\n".join("\n".join(block) for block in blocks)
 
 
-def update_readme(block: str, *, readme: Path = README_PATH, check: bool = False) -> bool:
-    """Put ``block`` between the README's markers; with ``check`` only compare.
+def update_readme(
+    block: str,
+    *,
+    readme: Path = README_PATH,
+    check: bool = False,
+    markers: tuple[str, str] = README_MARKERS,
+) -> bool:
+    """Put ``block`` between the README's ``markers``; with ``check`` only compare.
 
     Returns True when the README already held exactly ``block``.
 
@@ -455,7 +461,7 @@ def update_readme(block: str, *, readme: Path = README_PATH, check: bool = False
         If the README lacks the markers.
     """
     text = readme.read_text()
-    begin, end = README_MARKERS
+    begin, end = markers
     if begin not in text or end not in text:
         raise ValueError(f"{readme}: the markers {begin!r} ... {end!r} are missing")
     head, rest = text.split(begin, 1)

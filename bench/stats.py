@@ -3,6 +3,8 @@
 * :func:`bootstrap_mean`: the mean of per-episode values with a percentile-bootstrap interval
   (resampling episodes with replacement, ``numpy.random.default_rng(seed)``, so the same values
   always give the same interval).
+* :func:`proportion_interval`: a rate of events (late cycles) with its Clopper-Pearson
+  (exact binomial) interval.
 * :func:`paired_test`: two planners on the same episodes (paired by episode key): the mean
   difference, how many episodes each was lower on, and the two-sided Wilcoxon signed-rank test
   of the differences (``scipy.stats.wilcoxon``; zero differences dropped; the exact null
@@ -25,6 +27,7 @@ __all__ = [
     "bootstrap_mean",
     "bootstrap_median",
     "paired_test",
+    "proportion_interval",
 ]
 
 BOOTSTRAP_RESAMPLES = 10_000
@@ -57,6 +60,22 @@ class Interval:
 def _finite(values: Iterable[float | None]) -> np.ndarray:
     data = np.array([v for v in values if v is not None], dtype=np.float64)
     return data[np.isfinite(data)]
+
+
+def proportion_interval(events: int, trials: int, *, level: float = 0.95) -> Interval:
+    """``events / trials`` with its Clopper-Pearson interval (exact, conservative).
+
+    ``Interval.mean`` holds the observed proportion; with no events the low end is 0 and the
+    high end ``1 - ((1 - level) / 2) ** (1 / trials)``.
+    """
+    from scipy.stats import beta
+
+    if trials < 1 or not 0 <= events <= trials:
+        raise ValueError(f"expected 0 <= events <= trials, trials >= 1; got {events}/{trials}")
+    tail = (1.0 - level) / 2.0
+    low = 0.0 if events == 0 else float(beta.ppf(tail, events, trials - events + 1))
+    high = 1.0 if events == trials else float(beta.ppf(1.0 - tail, events + 1, trials - events))
+    return Interval(mean=events / trials, low=low, high=high, count=trials, level=level)
 
 
 def bootstrap_mean(
