@@ -38,6 +38,7 @@ __all__ = [
     "README_MARKERS",
     "RESULTS_PATH",
     "load_results",
+    "readme_block",
     "render",
     "replay_config",
     "run",
@@ -502,15 +503,25 @@ def main(argv: list[str] | None = None) -> int:
             return 130
         write_results(results, args.results)
         print(f"written: {args.results}", file=sys.stderr)
-    block = render(load_results(args.results))
+    return readme_block(render(load_results(args.results)), args, what="tables")
+
+
+def readme_block(
+    block: str, args: argparse.Namespace, *, what: str, markers: tuple[str, str] = README_MARKERS
+) -> int:
+    """The ``--print`` / ``--check`` / render step of a README table command; exit status.
+
+    ``args`` has ``print``, ``check``, ``readme`` and ``results``; ``what`` names the block in
+    the messages.
+    """
     if args.print:
         print(block)
         return 0
-    same = update_readme(block, readme=args.readme, check=args.check)
+    same = update_readme(block, readme=args.readme, check=args.check, markers=markers)
     if args.check:
-        print(f"{args.readme}: tables {'match' if same else 'differ from'} {args.results}")
+        print(f"{args.readme}: {what} {'match' if same else 'differ from'} {args.results}")
         return 0 if same else 1
-    print(f"{args.readme}: tables {'unchanged' if same else 'rewritten'}", file=sys.stderr)
+    print(f"{args.readme}: {what} {'unchanged' if same else 'rewritten'}", file=sys.stderr)
     return 0
 
 

@@ -22,7 +22,7 @@ import json
 import sys
 from pathlib import Path
 
-from sinav.bench.seed_table import README_PATH, update_readme
+from sinav.bench.seed_table import README_PATH, readme_block
 from sinav.bench.stats import proportion_interval
 
 __all__ = ["README_MARKERS", "RESULTS_PATH", "load_results", "record", "render"]
@@ -115,16 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--print", action="store_true", help="print the table")
     args = parser.parse_args(argv)
     block = render(load_results(args.results))
-    if args.print:
-        print(block)
-        return 0
-    same = update_readme(block, readme=args.readme, check=args.check, markers=README_MARKERS)
-    if args.check:
-        verdict = "matches" if same else "differs from"
-        print(f"{args.readme}: service table {verdict} {args.results}")
-        return 0 if same else 1
-    print(f"{args.readme}: service table {'unchanged' if same else 'rewritten'}", file=sys.stderr)
-    return 0
+    return readme_block(block, args, what="service table", markers=README_MARKERS)
 
 
 if __name__ == "__main__":
