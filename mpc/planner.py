@@ -220,7 +220,7 @@ class Planner:
         """
         start = time.perf_counter() if started is None else float(started)
         if not math.isfinite(start):
-            raise ProblemShapeError(f"started: expected a finite time.perf_counter(); got {started}")
+            raise ProblemShapeError(f"started: expected a finite perf_counter time; got {started}")
         inputs = validate_inputs(
             robots,
             crowd,

@@ -380,6 +380,8 @@ def test_the_deadline_bounds_the_whole_cycle_from_when_the_caller_began() -> Non
     )
     assert short.status is mpc.PlanStatus.FALLBACK_DEADLINE
     assert short.timings.solve_ms == 0.0 and "no time left for a solve" in short.reason
+    with pytest.raises(mpc.ProblemShapeError, match="started: expected a finite"):
+        planner.plan(states, crowd, [[5.0, 0.0]], s_min=0.5, started=float("nan"))
     # the deadline is not the solve's alone: a limit shorter than any cycle always falls back
     tight = mpc.Planner(dataclasses.replace(config, time_limit_s=1e-6), robot_count=1)
     assert tight.plan(states, crowd, [[5.0, 0.0]], s_min=0.5).status is (
