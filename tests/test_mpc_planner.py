@@ -379,6 +379,8 @@ def test_the_deadline_bounds_the_whole_cycle_from_when_the_caller_began() -> Non
         states, crowd, [[5.0, 0.0]], s_min=0.5, started=time.perf_counter() - 0.047
     )
     assert short.status is mpc.PlanStatus.FALLBACK_DEADLINE
+    again = planner.plan(states, crowd, [[5.0, 0.0]], s_min=0.5)  # and plans again after it
+    assert again.status is mpc.PlanStatus.OPTIMAL, again.reason
     assert short.timings.solve_ms == 0.0 and "no time left for a solve" in short.reason
     with pytest.raises(mpc.ProblemShapeError, match="started: expected a finite"):
         planner.plan(states, crowd, [[5.0, 0.0]], s_min=0.5, started=float("nan"))
