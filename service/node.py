@@ -197,6 +197,18 @@ class Counters:
         }
 
 
+def _restamped(record: Any, **fields: Any) -> Any:
+    """A copy of a validated frozen record with only ``fields`` (a stamp, a reason) replaced.
+
+    ``dataclasses.replace`` would validate every array again; the idle cycle re-stamps the
+    same braking plan and empty crowd 20 times a second, and only numbers it made change.
+    """
+    copy = object.__new__(type(record))
+    for field in dataclasses.fields(record):
+        object.__setattr__(copy, field.name, fields.get(field.name, getattr(record, field.name)))
+    return copy
+
+
 @dataclasses.dataclass(slots=True)
 class _Source:
     """What the node knows of one input source: its clock and its recent rejections."""
@@ -288,6 +300,7 @@ class PlannerNode:
             name: collections.deque(maxlen=20) for name in ("crowd", "groups")
         }
         self._stale_cache: tuple[tuple, Plan] | None = None
+        self._empty_crowd: PredictedCrowd | None = None  # re-stamped by every stale cycle
         self._rings: dict[str, InputRing] = {}
         self._subscribers: list[Any] = []
         keys = self.keys
@@ -808,7 +821,7 @@ class PlannerNode:
         )
         cached = self._stale_cache
         if cached is not None and cached[0] == key:
-            return dataclasses.replace(cached[1], stamp=stamp, reason=reason)
+            return _restamped(cached[1], stamp=float(stamp), reason=str(reason))
         plan = self._braking(self._placeholder_states(stamp) if robots is None else robots, reason)
         self._stale_cache = (key, plan)
         return plan
@@ -821,9 +834,12 @@ class PlannerNode:
         plan = self._stale_plan(robots, stamp, reason)
         self.planner.reset()  # the previous plan no longer describes where the robots are going
         mpc = self.mpc_config
+        empty = self._empty_crowd
+        if empty is None or (empty.horizon, empty.dt) != (mpc.horizon, mpc.dt):
+            empty = self._empty_crowd = PredictedCrowd.empty(horizon=mpc.horizon, dt=mpc.dt)
         return CycleOutput(
             plan=plan,
-            crowd=PredictedCrowd.empty(horizon=mpc.horizon, dt=mpc.dt, stamp=stamp),
+            crowd=_restamped(empty, stamp=float(stamp)),
             stale=True,
             reason=reason,
             track_age=now - self._track_received,

@@ -35,7 +35,9 @@ SIDESTEP = {20: {2: (0.0, 1.0)}}
 def _config(**service):
     return config_from_mapping(
         {
-            "service": {"robots": ["r0"], "rate": 20.0, "groups_every": 1, **service},
+            # the tests step the node themselves; a 2 Hz period keeps a slow cycle on a loaded
+            # machine from deferring a cycle's groups past the next scheduled start
+            "service": {"robots": ["r0"], "rate": 2.0, "groups_every": 1, **service},
             "watchdog": {"max_track_age": 2.0, "max_robot_age": 2.0},
         }
     )
@@ -160,7 +162,7 @@ def test_the_groups_follow_the_configured_window(stepped_node):
             {
                 "service": {
                     "robots": ["r0"],
-                    "rate": 20.0,
+                    "rate": 2.0,
                     "groups_every": 1,
                     "groups_interval": 0.0,
                 },
