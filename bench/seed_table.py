@@ -37,6 +37,7 @@ __all__ = [
     "PLANNERS",
     "README_MARKERS",
     "RESULTS_PATH",
+    "code_state",
     "load_results",
     "readme_block",
     "render",
@@ -103,9 +104,12 @@ def _git(*args: str) -> str | None:
     return done.stdout.strip()
 
 
-def _code_state() -> dict:
-    status = _git("status", "--porcelain", "--untracked-files=no", "--", "edm", "prediction",
-                  "mpc", "sinav", "bench", ":!bench/results")  # fmt: skip
+def code_state(
+    folders: tuple[str, ...] = ("edm", "prediction", "mpc", "sinav", "bench"),
+) -> dict:
+    """The commit results come from and whether ``folders`` had uncommitted changes."""
+    status = _git("status", "--porcelain", "--untracked-files=no", "--", *folders,
+                  ":!bench/results")  # fmt: skip
     return {"commit": _git("rev-parse", "HEAD"), "uncommitted_changes": bool(status)}
 
 
@@ -151,7 +155,7 @@ def run(
     environment_now = environment()
     return {
         "format": FORMAT,
-        **_code_state(),
+        **code_state(),
         "command": "python -m sinav.bench.seed_table " + " ".join(sys.argv[1:]),
         "settings": {
             "seeds": list(seeds),

@@ -22,7 +22,7 @@ import json
 import sys
 from pathlib import Path
 
-from sinav.bench.seed_table import README_PATH, readme_block
+from sinav.bench.seed_table import README_PATH, code_state, readme_block
 from sinav.bench.stats import proportion_interval
 
 __all__ = ["README_MARKERS", "RESULTS_PATH", "load_results", "record", "render"]
@@ -48,7 +48,8 @@ def record(report: dict, label: str, path: Path = RESULTS_PATH) -> None:
     path = Path(path)
     results = load_results(path) if path.exists() else {"runs": []}
     runs = [run for run in results["runs"] if run.get("label") != label]
-    runs.append({**report, "label": label})
+    folders = ("edm", "prediction", "mpc", "sinav", "service", "bench", "cli")
+    runs.append({**report, "label": label, **code_state(folders)})
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"runs": runs}, indent=2) + "\n")
 
@@ -88,7 +89,14 @@ def render(results: dict) -> str:
     ]
     runs = results["runs"]
     lines = [*head, *(_row(run) for run in runs)]
-    notes = []
+    commits = sorted({str(run.get("commit"))[:10] for run in runs})
+    dirty = any(run.get("uncommitted_changes", True) for run in runs)
+    notes = [
+        f"Recorded at commit {', '.join(commits)}"
+        + (" (with uncommitted changes)" if dirty else "")
+        + f"; {len(runs)} runs, one after another.",
+        "",
+    ]
     for run in runs:
         cycles, messages = run["cycles"], run["messages"]
         reasons = ", ".join(f"{k} ({v})" for k, v in cycles["fallback_reasons"].items())

@@ -41,6 +41,7 @@ def test_record_replaces_a_run_of_the_same_label_and_render_is_deterministic(tmp
     service_table.record(other, "a", path)  # replaces "a", keeps the order of recording
     results = service_table.load_results(path)
     assert [r["label"] for r in results["runs"]] == ["b", "a"]
+    assert all("commit" in r and "uncommitted_changes" in r for r in results["runs"])
     assert all(r["cycles"]["deadline_misses"] == 3 for r in results["runs"])
     text = service_table.render(results)
     assert text == service_table.render(service_table.load_results(path))

@@ -239,6 +239,9 @@ def test_stale_cycles_reuse_the_braking_plan_only_while_nothing_changed(
         assert first.stale and again.stale and "no pedestrian tracks" in again.reason
         assert again.plan.stamp > first.plan.stamp
         assert np.array_equal(again.plan.positions, first.plan.positions)
+        assert again.plan.reason == again.reason  # re-stamped with this cycle's reason
+        assert again.crowd.count == 0 and again.crowd.stamp == again.plan.stamp
+        assert again.crowd.means.shape == (0, node.mpc_config.horizon, 2)
         assert again.plan.positions[0, -1, 0] > 2.0  # braking from 0.5 m/s along +x
         moved = state_at(5.0, 6.0)  # a new state gives a new braking plan from there
         assert moved.plan.positions[0, 0].tolist() == [5.0, 6.0]
