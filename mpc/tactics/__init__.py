@@ -21,7 +21,6 @@ from sinav.mpc.tactics.guard_posts import (
     GuardState,
     guard_goals,
     guard_posts,
-    holding,
 )
 from sinav.mpc.tactics.intercepts import InterceptConfig, intercept_goals
 from sinav.mpc.tactics.proximity_speed import ProximitySpeedCaps, ProximitySpeedConfig
@@ -34,6 +33,5 @@ __all__ = [
     "ProximitySpeedConfig",
     "guard_goals",
     "guard_posts",
-    "holding",
     "intercept_goals",
 ]

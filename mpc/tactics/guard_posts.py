@@ -6,13 +6,11 @@ zone's edge, ``gap`` beyond it and ``spacing`` apart, the larger half on the sid
 pedestrians approach from (with hysteresis). The flow axis is the principal axis of the
 walking velocities seen near the zone (a decaying average over cycles, :class:`GuardState`),
 the zone's longest edge before anyone was seen. The walls face the entrants and stay put: a
-robot that left its wall to meet an entrant opened a gap and walked across the flow. A robot
-at its post and nearly at rest *holds* it (:func:`holding`).
+robot that left its wall to meet an entrant opened a gap and walked across the flow.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -24,9 +22,9 @@ from sinav.mpc.errors import ConfigError
 
 if TYPE_CHECKING:
     from sinav.mpc.scene import CrowdSamples
-    from sinav.mpc.types import MpcConfig, RobotStates
+    from sinav.mpc.types import MpcConfig
 
-__all__ = ["GuardPostConfig", "GuardState", "guard_goals", "guard_posts", "holding"]
+__all__ = ["GuardPostConfig", "GuardState", "guard_goals", "guard_posts"]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -51,10 +49,6 @@ class GuardPostConfig:
         Slower pedestrians do not count for the flow [m/s], >= 0.
     busy_hysteresis : float
         Approach counts the other side needs beyond the busy side to take the larger half.
-    hold_radius : float
-        A robot this close to its post ... [m], > 0
-    hold_speed : float
-        ... and slower than this holds it [m/s], > 0.
     """
 
     enabled: bool = True
@@ -64,8 +58,6 @@ class GuardPostConfig:
     flow_decay: float = 0.95
     walking_speed: float = 0.3
     busy_hysteresis: float = 1.0
-    hold_radius: float = 0.5
-    hold_speed: float = 0.5
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -76,8 +68,6 @@ class GuardPostConfig:
             ("flow_range", True),
             ("walking_speed", False),
             ("busy_hysteresis", False),
-            ("hold_radius", True),
-            ("hold_speed", True),
         ):
             where = f"GuardPostConfig.{name}"
             value = validation.number(
@@ -226,13 +216,3 @@ def guard_goals(
     goals = np.empty_like(posts)
     goals[rows] = posts[cols]
     return goals, state
-
-
-def holding(
-    settings: GuardPostConfig, robots: RobotStates, paths: Sequence[np.ndarray]
-) -> np.ndarray:
-    """Robots (M,) at their goal and nearly at rest: they stand their ground."""
-    goals = np.array([path[-1] for path in paths])
-    near = np.linalg.norm(robots.positions - goals, axis=1) < settings.hold_radius
-    standing: np.ndarray = near & (robots.speeds < settings.hold_speed)
-    return standing
