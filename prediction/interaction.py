@@ -464,15 +464,13 @@ class _Sources:
 
     Moving sources: ``agent`` (P,) is pushed by ``source`` (P,), an index into the agents
     followed by the robots (``m + r`` = robot ``r``), at contact distance ``reach`` (P,) [m].
-    Static sources: ``wall_agent`` (Q,) is pushed by ``segments[wall]`` ((M, 2, 2) [m]).
-    ``starts`` and ``wall_starts`` are the first pair of each receiving agent (for
-    ``np.add.reduceat``).
+    Static sources: ``wall_agent`` (Q,) is pushed by ``segments[wall]`` ((M, 2, 2) [m]);
+    ``wall_starts`` are the first pair of each receiving agent (for ``np.add.reduceat``).
     """
 
     agent: IntArray
     source: IntArray
     reach: FloatArray
-    starts: IntArray
     wall_agent: IntArray
     wall: IntArray
     wall_starts: IntArray
@@ -488,7 +486,7 @@ class _Sources:
         wall: IntArray,
         segments: FloatArray,
     ) -> _Sources:
-        """Pairs sorted by receiving agent (stable), with their ``starts``."""
+        """Pairs sorted by receiving agent (stable), with their ``wall_starts``."""
         order = np.argsort(agent, kind="stable")
         wall_order = np.argsort(wall_agent, kind="stable")
         agent, wall_agent = agent[order], wall_agent[wall_order]
@@ -496,7 +494,6 @@ class _Sources:
             agent=agent,
             source=source[order],
             reach=reach[order],
-            starts=_group_starts(agent),
             wall_agent=wall_agent,
             wall=wall[wall_order],
             wall_starts=_group_starts(wall_agent),
@@ -510,7 +507,6 @@ class _Sources:
             agent=agent,
             source=self.source[movers],
             reach=self.reach[movers],
-            starts=_group_starts(agent),
             wall_agent=wall_agent,
             wall=self.wall[walls],
             wall_starts=_group_starts(wall_agent),
@@ -550,7 +546,6 @@ def _sources(
             agent=agent,
             source=source,
             reach=np.full(agent.shape[0], 2.0 * params.body_radius),
-            starts=_group_starts(agent),
             wall_agent=empty,
             wall=empty,
             wall_starts=empty,
@@ -711,6 +706,41 @@ def _accumulate(
         total[:, agent[starts]] += np.add.reduceat(force, starts, axis=1)
 
 
+def _moving_push(
+    state: ComplexArray, count: int, sources: _Sources, params: InteractionParams
+) -> ComplexArray:
+    """The moving sources' part of :func:`_push`, shape (T, m) complex [m/s^2].
+
+    A source that does not approach its agent (``offset . relative >= 0``) has its closest
+    approach now, so its anticipatory force is exactly 0 (:func:`_anticipation`); in a crowd
+    most pairs at most instants are such, so the force is evaluated only at the (instant,
+    pair) entries that approach and summed per (instant, agent) in pair order.
+    """
+    steps = state.shape[1]
+    agent = sources.agent
+    gap = state[:, :, agent] - state[:, :, sources.source]  # offsets and relative velocities
+    closing = (gap[0] * gap[1].conjugate()).real
+    approaching = np.flatnonzero(closing < 0.0)  # (instant, pair), row-major
+    if approaching.shape[0] == 0:
+        return np.zeros((steps, count), dtype=np.complex128)
+    instant, pair = np.divmod(approaching, agent.shape[0])
+    receiver = agent[pair]
+    heading = _heading(state[1, :, :count])[instant, receiver]
+    force = _anticipation(
+        gap[0].ravel()[approaching],
+        gap[1].ravel()[approaching],
+        heading,
+        sources.reach[pair],
+        params,
+    )
+    cell = instant * count + receiver
+    cells = steps * count
+    total = np.empty((steps, count), dtype=np.complex128)
+    total.real = np.bincount(cell, force.real, cells).reshape(steps, count)
+    total.imag = np.bincount(cell, force.imag, cells).reshape(steps, count)
+    return total
+
+
 def _push(
     state: ComplexArray, count: int, sources: _Sources, params: InteractionParams
 ) -> ComplexArray:
@@ -731,13 +761,10 @@ def _push(
     -------
     ndarray, shape (T, m), complex [m/s^2]
     """
-    total = np.zeros((state.shape[1], count), dtype=np.complex128)
-    agent = sources.agent
-    if agent.shape[0]:
-        receiving = state[:, :, agent]
-        gap = receiving - state[:, :, sources.source]  # offsets and relative velocities
-        force = _anticipation(gap[0], gap[1], _heading(receiving[1]), sources.reach, params)
-        _accumulate(total, force, agent, sources.starts)
+    if sources.agent.shape[0]:
+        total = _moving_push(state, count, sources, params)
+    else:
+        total = np.zeros((state.shape[1], count), dtype=np.complex128)
     agent = sources.wall_agent
     if agent.shape[0]:
         receiving = state[:, :, agent]

@@ -26,6 +26,7 @@ from sinav.prediction.interaction import (
     forecast_points,
     nearest_neighbours,
     propagate,
+    social_acceleration,
 )
 from sinav.prediction.scenes import build_scenes, interaction_scene_forecast
 
@@ -165,6 +166,59 @@ def test_pedestrians_avoid_a_robot_on_their_path_and_walls() -> None:
     assert pushed.means[0, -1, 1] < free.means[0, -1, 1] - 0.02
     kalman = _walker_bank(params)
     assert np.isfinite(kalman.predict(10, 0.4).means).all()
+
+
+def _reference_acceleration(positions, velocities, neighbours, params, robots, robot_radius):
+    """social_acceleration's documented formula, one pair at a time in plain Python."""
+    strength, decay, lam = params.social_strength, params.social_range, params.anisotropy
+    sources = [(positions[j], velocities[j], 2 * params.body_radius) for j in range(len(positions))]
+    sources += [(robot[0], robot[1], params.body_radius + robot_radius) for robot in robots]
+    result, receding = np.zeros_like(positions), 0
+    for i, (position, velocity) in enumerate(zip(positions, velocities)):
+        speed = float(np.hypot(*velocity))
+        heading = velocity / max(speed, 1e-6)
+        partners = [j for j in neighbours[i] if j < len(positions)]
+        partners += [len(positions) + r for r in range(len(robots))]
+        for j in partners:
+            source, source_velocity, reach = sources[j]
+            offset, relative = position - source, velocity - source_velocity
+            receding += offset @ relative >= 0.0
+            t = min(max(-offset @ relative / (relative @ relative + 1e-9), 0.0), 3.0)
+            future = offset + t * relative
+            now, then = float(np.hypot(*offset)), float(np.hypot(*future)) + 1e-9
+            gain = max(
+                strength * np.exp((reach - then) / decay) - strength * np.exp((reach - now) / decay),
+                0.0,
+            )
+            cos = offset @ heading / (now + 1e-9)
+            weight = lam + (1 - lam) * (1 - cos) / 2  # the source lies at -offset
+            result[i] += gain * weight * future / then
+    return result, receding
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_social_acceleration_equals_a_pairwise_loop(seed: int) -> None:
+    """Approaching and receding pairs, robots, resting agents: the batched force (which
+    evaluates only the approaching pairs) equals the formula pair by pair."""
+    rng = np.random.default_rng(seed)
+    count = 40
+    positions = rng.uniform(-4.0, 4.0, (count, 2))
+    velocities = rng.normal(0.0, 1.0, (count, 2))
+    velocities[:5] = 0.0  # at rest: heading 0, approached only by others
+    robots = np.stack([rng.uniform(-4.0, 4.0, (3, 2)), rng.normal(0.0, 1.0, (3, 2))], axis=1)
+    params = dataclasses.replace(PARAMS, social_strength=1.5, neighbours=4)
+    table = nearest_neighbours(
+        positions, np.zeros(count, dtype=np.int64), count=params.neighbours, radius=3.0
+    )
+    batched = social_acceleration(
+        positions, velocities, table, params, robots=robots, robot_radius=0.25
+    )
+    expected, receding = _reference_acceleration(
+        positions, velocities, table, params, robots, 0.25
+    )
+    assert np.abs(expected).max() > 0.1  # the scene does interact
+    assert 20 <= receding <= 200  # of 280 pairs: both kinds occur
+    np.testing.assert_allclose(batched, expected, rtol=1e-9, atol=1e-12)
 
 
 def test_robots_and_obstacles_are_validated() -> None:
