@@ -725,11 +725,11 @@ def _moving_push(
         return np.zeros((steps, count), dtype=np.complex128)
     instant, pair = np.divmod(approaching, agent.shape[0])
     receiver = agent[pair]
-    heading = _heading(state[1, :, :count])[instant, receiver]
+    velocity = np.take(state[1], instant * state.shape[2] + receiver)
     force = _anticipation(
-        gap[0].ravel()[approaching],
-        gap[1].ravel()[approaching],
-        heading,
+        np.take(gap[0], approaching),
+        np.take(gap[1], approaching),
+        _heading(velocity),
         sources.reach[pair],
         params,
     )
@@ -1469,6 +1469,7 @@ def _relax(
     push = np.zeros((steps, count), dtype=np.complex128)
     rows = np.arange(count)
     active = sources
+    changed = np.zeros(state.shape[2], dtype=bool)
     previous = 0.0  # the largest change of the sweep before (none yet)
     for sweep in range(steps + 1):
         # the pushes of the first `sweep` steps are final (they depend only on earlier steps)
@@ -1485,12 +1486,10 @@ def _relax(
         if largest <= RELAXATION_TOLERANCE or predicted <= RELAXATION_TOLERANCE:
             break
         previous = largest
-        changed = np.zeros(count, dtype=bool)
+        changed[:] = False  # agents, then the robots (which never change)
         changed[rows[change > RELAXATION_TOLERANCE]] = True
-        affected = changed.copy()
-        pushed_by_changed = sources.source < count
-        pushed_by_changed[pushed_by_changed] = changed[sources.source[pushed_by_changed]]
-        affected[sources.agent[pushed_by_changed]] = True
+        affected = changed[:count].copy()
+        affected[sources.agent[changed[sources.source]]] = True
         rows = np.flatnonzero(affected)
         active = sources.receiving(affected) if rows.shape[0] < 0.8 * count else sources
     return state[0, :, :count], state[1, :, :count]
