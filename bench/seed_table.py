@@ -34,16 +34,24 @@ from sinav.data import BUNDLED_SEQUENCES
 
 __all__ = [
     "CROWDS",
+    "Column",
     "PLANNERS",
     "README_MARKERS",
     "RESULTS_PATH",
+    "cell_records",
     "code_state",
+    "episode_groups",
+    "interval",
     "load_results",
+    "paired_cell",
+    "pooled_episodes",
     "readme_block",
     "render",
     "replay_config",
     "run",
+    "timing_cell",
     "update_readme",
+    "write_results",
 ]
 
 RESULTS_PATH = Path("bench/results/seed_table.json")
@@ -113,8 +121,8 @@ def code_state(
     return {"commit": _git("rev-parse", "HEAD"), "uncommitted_changes": bool(status)}
 
 
-def _cell_records(outcome, cell: dict) -> tuple[list[dict], dict]:
-    """Per-episode non-timing metrics of one run, and its timing."""
+def cell_records(outcome, cell: dict) -> tuple[list[dict], dict]:
+    """Per-episode non-timing metrics of one run (each tagged with ``cell``), and its timing."""
     episodes, timing = [], {}
     for record in outcome.report["episodes"]:
         metrics = {k: v for k, v in record["metrics"].items() if k not in TIMING_KEYS}
@@ -149,7 +157,7 @@ def run(
                         out = work / crowd / f"{sequence}_{scenario}_seed{seed}"
                         outcome = run_replay(config, out, jobs=jobs, progress=progress,
                                              plots=False)  # fmt: skip
-                        cell_episodes, cell_timing = _cell_records(outcome, cell)
+                        cell_episodes, cell_timing = cell_records(outcome, cell)
                         records.extend(cell_episodes)
                         timing.append({**cell, "planners": cell_timing})
     environment_now = environment()
@@ -193,7 +201,9 @@ def load_results(path: Path = RESULTS_PATH) -> dict:
 
 # ----------------------------------------------------------------------------- rendering
 @dataclass(frozen=True, slots=True)
-class _Column:
+class Column:
+    """A table column: its header and the cell of a planner's episodes (and their context)."""
+
     header: str
     cell: Callable[[list[dict], dict | None], str]
 
@@ -202,7 +212,8 @@ def _values(episodes: list[dict], metric: str) -> list:
     return [e["metrics"][metric] for e in episodes]
 
 
-def _interval(values: list, *, digits: int = 2, scale: float = 1.0, median: bool = False) -> str:
+def interval(values: list, *, digits: int = 2, scale: float = 1.0, median: bool = False) -> str:
+    """``mean [low, high]`` (or the median), seeded bootstrap 95 % interval; ``-`` if none."""
     estimate = stats.bootstrap_median if median else stats.bootstrap_mean
     found = estimate([None if v is None else scale * v for v in values])
     if found is None:
@@ -211,13 +222,13 @@ def _interval(values: list, *, digits: int = 2, scale: float = 1.0, median: bool
 
 
 def _metric(name: str, digits: int = 2, scale: float = 1.0) -> Callable:
-    return lambda episodes, _context: _interval(_values(episodes, name), digits=digits, scale=scale)
+    return lambda episodes, _context: interval(_values(episodes, name), digits=digits, scale=scale)
 
 
 def _bool_metric(name: str) -> Callable:
     def cell(episodes: list[dict], _context) -> str:
         values = [None if v is None else float(v) for v in _values(episodes, name)]
-        return _interval(values, digits=0, scale=100.0).replace("]", "] %", 1)
+        return interval(values, digits=0, scale=100.0).replace("]", "] %", 1)
 
     return cell
 
@@ -233,17 +244,17 @@ def _relative(episodes: list[dict], base: dict) -> list:
 
 def _additional_vs_orca(episodes: list[dict], context: dict | None) -> str:
     base = {k: e["metrics"]["time_to_goal_s"] for k, e in context["orca"].items()}
-    return _interval(_relative(episodes, base), digits=1) + " %"
+    return interval(_relative(episodes, base), digits=1) + " %"
 
 
 def _median_vs_orca(episodes: list[dict], context: dict | None) -> str:
     base = {k: e["metrics"]["time_to_goal_s"] for k, e in context["orca"].items()}
-    return _interval(_relative(episodes, base), digits=1, median=True) + " %"
+    return interval(_relative(episodes, base), digits=1, median=True) + " %"
 
 
 def _additional_vs_ideal(episodes: list[dict], _context) -> str:
     base = {e["key"]: e["metrics"]["ideal_time_s"] for e in episodes}
-    return _interval(_relative(episodes, base), digits=1) + " %"
+    return interval(_relative(episodes, base), digits=1) + " %"
 
 
 def _difference(other: str, sign: int) -> Callable:
@@ -254,42 +265,42 @@ def _difference(other: str, sign: int) -> Callable:
             if e["key"] in base else None
             for e in episodes
         ]  # fmt: skip
-        return _interval(values)
+        return interval(values)
 
     return cell
 
 
 def _personal_space(episodes: list[dict], _context) -> str:
-    return _interval([e["metrics"]["personal_space_intrusions"]["personal"] for e in episodes])
+    return interval([e["metrics"]["personal_space_intrusions"]["personal"] for e in episodes])
 
 
 SAFETY_COLUMNS = (
-    _Column("success", _bool_metric("success")),
-    _Column("contacts", _metric("contacts")),
-    _Column("passive-safety violations", _metric("passive_safety_violations")),
-    _Column("of them unwarned", _metric("unwarned_violations")),
-    _Column("robot-caused (closing speed)", _metric("robot_caused_contacts")),
-    _Column("time in contact [s]", _metric("time_in_contact_s")),
-    _Column("min clearance [m]", _metric("min_clearance_m")),
-    _Column("robot-robot contacts", _metric("robot_robot_contacts")),
+    Column("success", _bool_metric("success")),
+    Column("contacts", _metric("contacts")),
+    Column("passive-safety violations", _metric("passive_safety_violations")),
+    Column("of them unwarned", _metric("unwarned_violations")),
+    Column("robot-caused (closing speed)", _metric("robot_caused_contacts")),
+    Column("time in contact [s]", _metric("time_in_contact_s")),
+    Column("min clearance [m]", _metric("min_clearance_m")),
+    Column("robot-robot contacts", _metric("robot_robot_contacts")),
 )
 TRANSIT_COLUMNS = (
-    _Column("time to goal [s]", _metric("time_to_goal_s", 1)),
-    _Column("additional time vs ORCA", _additional_vs_orca),
-    _Column("median of it", _median_vs_orca),
-    _Column("additional time vs ideal", _additional_vs_ideal),
-    _Column("s >= s_min [% of steps]", _metric("s_min_satisfied_fraction", 1, 100.0)),
+    Column("time to goal [s]", _metric("time_to_goal_s", 1)),
+    Column("additional time vs ORCA", _additional_vs_orca),
+    Column("median of it", _median_vs_orca),
+    Column("additional time vs ideal", _additional_vs_ideal),
+    Column("s >= s_min [% of steps]", _metric("s_min_satisfied_fraction", 1, 100.0)),
 )
 INTERVENTION_COLUMNS = (
-    _Column("zone intrusions", _metric("intrusions")),
-    _Column("intrusions avoided (vs none)", _difference("none", +1)),
-    _Column("intrusions vs orca-guard", _difference("orca-guard", -1)),
-    _Column("personal-space intrusions (< 1.2 m)", _personal_space),
-    _Column("s >= s_min [% of steps]", _metric("s_min_satisfied_fraction", 1, 100.0)),
+    Column("zone intrusions", _metric("intrusions")),
+    Column("intrusions avoided (vs none)", _difference("none", +1)),
+    Column("intrusions vs orca-guard", _difference("orca-guard", -1)),
+    Column("personal-space intrusions (< 1.2 m)", _personal_space),
+    Column("s >= s_min [% of steps]", _metric("s_min_satisfied_fraction", 1, 100.0)),
 )
 
 
-def _groups(results: dict) -> dict[tuple[str, str, str], dict[str, dict[str, dict]]]:
+def episode_groups(results: dict) -> dict[tuple[str, str, str], dict[str, dict[str, dict]]]:
     """Episodes by (crowd, sequence, scenario) -> planner -> episode key ``seed/index``."""
     grouped: dict = {}
     for episode in results["episodes"]:
@@ -301,7 +312,8 @@ def _groups(results: dict) -> dict[tuple[str, str, str], dict[str, dict[str, dic
     return grouped
 
 
-def _timing_cell(results: dict, crowd: str, sequence: str, scenario: str, planner: str) -> str:
+def timing_cell(results: dict, crowd: str, sequence: str, scenario: str, planner: str) -> str:
+    """Worst seed's cycle p50 / p99 / max [ms] and the pooled real-time factor of a cell."""
     samples = [
         t["planners"][planner] for t in results["timing"]
         if (t["crowd"], t["sequence"], t["scenario"]) == (crowd, sequence, scenario)
@@ -326,7 +338,7 @@ def _table(
     if timing:
         headers += ["cycle p50 / p99 / max [ms] (worst seed)", "x real time"]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    groups = _groups(results)
+    groups = episode_groups(results)
     for crowd in CROWDS:
         for sequence in results["settings"]["sequences"]:
             planners = groups.get((crowd, sequence, scenario), {})
@@ -336,7 +348,7 @@ def _table(
                 episodes = list(planners[planner].values())
                 cells = [c.cell(episodes, planners) for c in columns]
                 if timing:
-                    cells.append(_timing_cell(results, crowd, sequence, scenario, planner))
+                    cells.append(timing_cell(results, crowd, sequence, scenario, planner))
                 label = controller_spec(planner).label(scenario)
                 lines.append(
                     f"| {_crowd_name(crowd)} | {sequence} | {label} | " + " | ".join(cells) + " |"
@@ -344,7 +356,8 @@ def _table(
     return lines
 
 
-def _paired_cell(sinav: dict[str, dict], other: dict[str, dict], metric: str) -> str:
+def paired_cell(sinav: dict[str, dict], other: dict[str, dict], metric: str) -> str:
+    """Mean difference ``sinav - other`` on shared episode keys, lower/higher counts, p."""
     a = {k: e["metrics"][metric] for k, e in sinav.items()}
     b = {k: e["metrics"][metric] for k, e in other.items()}
     test = stats.paired_test(a, b)
@@ -365,7 +378,7 @@ def _paired_table(results: dict, scenario: str) -> list[str]:
     labels = [controller_spec(p).label(scenario) for p in baselines]
     headers = ["crowd", "sequence", "metric", *(f"vs {label}" for label in labels)]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    groups = _groups(results)
+    groups = episode_groups(results)
     for crowd in CROWDS:
         for sequence in results["settings"]["sequences"]:
             planners = groups.get((crowd, sequence, scenario), {})
@@ -373,7 +386,7 @@ def _paired_table(results: dict, scenario: str) -> list[str]:
                 continue
             for metric, name in HEADLINE[scenario]:
                 cells = [
-                    _paired_cell(planners["sinav"], planners[p], metric)
+                    paired_cell(planners["sinav"], planners[p], metric)
                     if p in planners and p in _baselines(scenario, metric) else "-"
                     for p in baselines
                 ]  # fmt: skip
@@ -383,9 +396,10 @@ def _paired_table(results: dict, scenario: str) -> list[str]:
     return lines
 
 
-def _pooled(results: dict, scenario: str, crowd: str, planner: str) -> dict[str, dict]:
+def pooled_episodes(results: dict, scenario: str, crowd: str, planner: str) -> dict[str, dict]:
+    """One planner's episodes of every sequence, keyed ``sequence/seed/index``."""
     pooled = {}
-    for (c, sequence, s), planners in _groups(results).items():
+    for (c, sequence, s), planners in episode_groups(results).items():
         if (c, s) == (crowd, scenario) and planner in planners:
             pooled.update({f"{sequence}/{k}": e for k, e in planners[planner].items()})
     return pooled
@@ -397,18 +411,18 @@ def _headline_table(results: dict, scenario: str) -> list[str]:
     headers = ["crowd", "metric (per episode)", "sinav", *labels]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for crowd in CROWDS:
-        sinav = _pooled(results, scenario, crowd, "sinav")
+        sinav = pooled_episodes(results, scenario, crowd, "sinav")
         if not sinav:
             continue
         for metric, name in HEADLINE[scenario]:
-            cells = [_interval([e["metrics"][metric] for e in sinav.values()])]
+            cells = [interval([e["metrics"][metric] for e in sinav.values()])]
             for planner in baselines:
-                other = _pooled(results, scenario, crowd, planner)
+                other = pooled_episodes(results, scenario, crowd, planner)
                 if planner not in _baselines(scenario, metric) or not other:
                     cells.append("-")
                     continue
-                theirs = _interval([e["metrics"][metric] for e in other.values()])
-                cells.append(f"{theirs}; {_paired_cell(sinav, other, metric)}")
+                theirs = interval([e["metrics"][metric] for e in other.values()])
+                cells.append(f"{theirs}; {paired_cell(sinav, other, metric)}")
             lines.append(f"| {_crowd_name(crowd)} | {name} | " + " | ".join(cells) + " |")
     return lines
 
