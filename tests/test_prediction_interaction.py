@@ -174,7 +174,7 @@ def _reference_acceleration(positions, velocities, neighbours, params, robots, r
     sources = [(positions[j], velocities[j], 2 * params.body_radius) for j in range(len(positions))]
     sources += [(robot[0], robot[1], params.body_radius + robot_radius) for robot in robots]
     result, receding = np.zeros_like(positions), 0
-    for i, (position, velocity) in enumerate(zip(positions, velocities)):
+    for i, (position, velocity) in enumerate(zip(positions, velocities, strict=True)):
         speed = float(np.hypot(*velocity))
         heading = velocity / max(speed, 1e-6)
         partners = [j for j in neighbours[i] if j < len(positions)]
@@ -186,10 +186,8 @@ def _reference_acceleration(positions, velocities, neighbours, params, robots, r
             t = min(max(-offset @ relative / (relative @ relative + 1e-9), 0.0), 3.0)
             future = offset + t * relative
             now, then = float(np.hypot(*offset)), float(np.hypot(*future)) + 1e-9
-            gain = max(
-                strength * np.exp((reach - then) / decay) - strength * np.exp((reach - now) / decay),
-                0.0,
-            )
+            closest, current = np.exp((reach - then) / decay), np.exp((reach - now) / decay)
+            gain = max(strength * closest - strength * current, 0.0)
             cos = offset @ heading / (now + 1e-9)
             weight = lam + (1 - lam) * (1 - cos) / 2  # the source lies at -offset
             result[i] += gain * weight * future / then
@@ -198,8 +196,8 @@ def _reference_acceleration(positions, velocities, neighbours, params, robots, r
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_social_acceleration_equals_a_pairwise_loop(seed: int) -> None:
-    """Approaching and receding pairs, robots, resting agents: the batched force (which
-    evaluates only the approaching pairs) equals the formula pair by pair."""
+    # approaching and receding pairs, robots, agents at rest: the batched force (which
+    # evaluates only the approaching pairs) equals the formula pair by pair
     rng = np.random.default_rng(seed)
     count = 40
     positions = rng.uniform(-4.0, 4.0, (count, 2))
@@ -213,9 +211,7 @@ def test_social_acceleration_equals_a_pairwise_loop(seed: int) -> None:
     batched = social_acceleration(
         positions, velocities, table, params, robots=robots, robot_radius=0.25
     )
-    expected, receding = _reference_acceleration(
-        positions, velocities, table, params, robots, 0.25
-    )
+    expected, receding = _reference_acceleration(positions, velocities, table, params, robots, 0.25)
     assert np.abs(expected).max() > 0.1  # the scene does interact
     assert 20 <= receding <= 200  # of 280 pairs: both kinds occur
     np.testing.assert_allclose(batched, expected, rtol=1e-9, atol=1e-12)
