@@ -141,6 +141,7 @@ def _recompute(entry: dict) -> dict:
     "wanted",
     [
         {"crowd": "replay", "sequence": "zara01", "scenario": "transit", "planner": "sinav"},
+        {"crowd": "replay", "sequence": "seq_eth", "scenario": "intervention", "planner": "sinav"},
         {
             "crowd": "reactive",
             "sequence": "seq_hotel",
@@ -148,7 +149,11 @@ def _recompute(entry: dict) -> dict:
             "planner": "orca-guard",
         },
     ],  # fmt: skip
-    ids=["sinav-transit-recorded", "orca-guard-intervention-reactive"],
+    ids=[
+        "sinav-transit-recorded",
+        "sinav-intervention-recorded",
+        "orca-guard-intervention-reactive",
+    ],
 )
 def test_committed_episodes_recompute_exactly(wanted):
     entry = next(
