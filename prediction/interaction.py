@@ -441,6 +441,8 @@ def nearest_neighbours(
     take = min(count + 1, m)
     _, found = cKDTree(shifted).query(shifted, k=take, distance_upper_bound=radius)
     nearest = np.asarray(found, dtype=np.int64).reshape(m, take)
+    if take == count + 1 and np.array_equal(nearest[:, 0], np.arange(m)):
+        return nearest[:, 1:]  # each agent itself first, as usual: the rest is the table
     # drop each agent itself (usually the first column; not always with coincident agents)
     others = np.where(nearest == np.arange(m)[:, None], m, nearest)
     order = np.argsort(others == m, axis=1, kind="stable")
@@ -1467,7 +1469,8 @@ def _relax(
     free = state[:, :, :count].copy()
     steps = state.shape[1] - 1
     push = np.zeros((steps, count), dtype=np.complex128)
-    rows = np.arange(count)
+    everyone = slice(0, count)
+    rows: slice | IntArray = everyone  # a slice while every agent is swept (no gathers)
     active = sources
     changed = np.zeros(state.shape[2], dtype=bool)
     previous = 0.0  # the largest change of the sweep before (none yet)
@@ -1487,11 +1490,12 @@ def _relax(
             break
         previous = largest
         changed[:] = False  # agents, then the robots (which never change)
-        changed[rows[change > RELAXATION_TOLERANCE]] = True
+        changed[:count][rows] = change > RELAXATION_TOLERANCE
         affected = changed[:count].copy()
         affected[sources.agent[changed[sources.source]]] = True
-        rows = np.flatnonzero(affected)
-        active = sources.receiving(affected) if rows.shape[0] < 0.8 * count else sources
+        swept = np.flatnonzero(affected)
+        rows = everyone if swept.shape[0] == count else swept
+        active = sources.receiving(affected) if swept.shape[0] < 0.8 * count else sources
     return state[0, :, :count], state[1, :, :count]
 
 

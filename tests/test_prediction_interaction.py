@@ -292,3 +292,25 @@ def test_variance_profile_is_interpolated_in_horizon_time_and_validated() -> Non
     with pytest.raises(PredictionError, match="variance_profile must be a sequence"):
         InteractionParams(variance_profile=3.0)  # type: ignore[arg-type]
     assert params.as_dict()["variance_profile"] == [1.0, 2.0, 4.0]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_nearest_neighbours_are_the_nearest_of_the_same_scene(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    count, k, radius = 60, 3, 2.0
+    positions = rng.uniform(-4.0, 4.0, (count, 2))
+    coincident = seed % 2 == 0  # then kd-tree rows need not list each agent itself first
+    if coincident:
+        positions[1] = positions[0]  # each is the other's nearest neighbour, not itself
+    scene = np.sort(rng.integers(0, 2 + seed % 2, count))
+    table = nearest_neighbours(positions, scene, count=k, radius=radius)
+    distance = np.linalg.norm(positions[:, None] - positions[None], axis=2)
+    for i in range(count):
+        others = [j for j in range(count) if j != i and scene[j] == scene[i]]
+        near = sorted(distance[i, j] for j in others if distance[i, j] < radius)[:k]
+        chosen = [j for j in table[i] if j < count]
+        assert all(j != i and scene[j] == scene[i] for j in chosen)
+        np.testing.assert_allclose([distance[i, j] for j in chosen], near, rtol=0, atol=1e-12)
+        assert list(table[i, len(chosen) :]) == [count] * (k - len(chosen))
+    if coincident:
+        assert table[0, 0] == 1 and table[1, 0] == 0
