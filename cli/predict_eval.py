@@ -164,6 +164,23 @@ def _other_sequences(bundled: str | None, dt: float) -> tuple[list[str], list[Re
 
 def run(args: argparse.Namespace) -> int:
     """Load the data, choose the noise, evaluate, print a table or JSON."""
+    report = evaluate_report(args)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_table(report)
+    return 0
+
+
+def report_for(argv: list[str]) -> dict[str, Any]:
+    """The JSON report of ``sinav predict-eval ARGV --json``, as a dict (no printing)."""
+    parser = argparse.ArgumentParser(prog=f"sinav {NAME}")
+    configure(parser)
+    return evaluate_report(parser.parse_args(argv))
+
+
+def evaluate_report(args: argparse.Namespace) -> dict[str, Any]:
+    """Load the data, choose the noise and evaluate: the report ``--json`` prints."""
     from sinav.prediction import load_recording
 
     noise = _check_args(args)
@@ -179,11 +196,7 @@ def run(args: argparse.Namespace) -> int:
     report["dt_source"] = recording.dt_source
     report["noise_mode"] = noise
     report["model"] = args.model
-    if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        _print_table(report)
-    return 0
+    return report
 
 
 def _kalman_base(args: argparse.Namespace) -> PredictionConfig:
