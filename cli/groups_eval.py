@@ -355,6 +355,23 @@ def _scores(scores: GroupScores) -> dict[str, float | int]:
 
 def run(args: argparse.Namespace) -> int:
     """Load each sequence and its annotation, evaluate (or tune), print a table or JSON."""
+    report = evaluate_report(args)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_table(report)
+    return 0
+
+
+def report_for(argv: list[str]) -> dict[str, object]:
+    """The JSON report of ``sinav groups-eval ARGV --json``, as a dict (no printing)."""
+    parser = argparse.ArgumentParser(prog=f"sinav {NAME}")
+    configure(parser)
+    return evaluate_report(parser.parse_args(argv))
+
+
+def evaluate_report(args: argparse.Namespace) -> dict[str, object]:
+    """Evaluate (or tune) every ``--data`` sequence: the report ``--json`` prints."""
     from sinav.prediction import load_recording
 
     if args.groups is not None and len(args.data) != 1:
@@ -397,11 +414,7 @@ def run(args: argparse.Namespace) -> int:
             entry["scores"] = _scores(scores)
         sequences.append(entry)
     report["sequences"] = sequences
-    if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        _print_table(report)
-    return 0
+    return report
 
 
 _HEADER = (

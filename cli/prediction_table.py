@@ -15,14 +15,14 @@ compares (exit 1 when they differ), ``--print`` prints them.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
 
-from sinav.bench.seed_table import README_PATH, code_state, readme_block
+from sinav.bench.seed_table import code_state
+from sinav.cli import tables
 from sinav.cli.predict_eval import report_for
+from sinav.cli.tables import table_command
 from sinav.data import BUNDLED_SEQUENCES
 
 __all__ = ["README_MARKERS", "RESULTS_PATH", "RUNS", "load_results", "render", "run"]
@@ -72,7 +72,7 @@ def run() -> dict:
 
 def load_results(path: Path = RESULTS_PATH) -> dict:
     """The results document at ``path``."""
-    return json.loads(Path(path).read_text())
+    return tables.load_results(path)
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -196,21 +196,10 @@ def render(results: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--results", type=Path, default=RESULTS_PATH)
-    parser.add_argument("--readme", type=Path, default=README_PATH)
-    mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--render", action="store_true", help="README tables from --results only")
-    mode.add_argument("--check", action="store_true", help="exit 1 if the README's tables differ")
-    mode.add_argument("--print", action="store_true", help="print the tables from --results")
-    args = parser.parse_args(argv)
-    if not (args.render or args.check or args.print):
-        results = run()
-        args.results.parent.mkdir(parents=True, exist_ok=True)
-        args.results.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
-        print(f"written: {args.results}", file=sys.stderr)
-    block = render(load_results(args.results))
-    return readme_block(block, args, what="prediction tables", markers=README_MARKERS)
+    return table_command(
+        argv, description=__doc__.splitlines()[0], results_path=RESULTS_PATH,
+        markers=README_MARKERS, what="prediction tables", run=run, render=render,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":
