@@ -17,15 +17,14 @@ table between the ``predictor-table`` markers.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
-import time
 from collections.abc import Iterable
 from pathlib import Path
 
 from sinav.bench import seed_table
 from sinav.bench.replay import ReplayConfig
+from sinav.bench.tables import table_command
 from sinav.data import BUNDLED_SEQUENCES
 
 __all__ = [
@@ -50,7 +49,6 @@ PREDICTORS: tuple[str, ...] = ("kalman", "interaction")
 SCENARIOS: tuple[str, ...] = ("transit", "intervention")
 CROWD = "replay"
 """The recorded crowd: nobody reacts, so a prediction of reactions can only show its cost."""
-FORMAT = 1
 PAIRED: dict[str, tuple[tuple[str, str], ...]] = {
     "transit": (
         ("contacts", "contacts"),
@@ -82,12 +80,9 @@ def run(
     *, seeds: Iterable[int], episodes: int, jobs: int, work: Path, s_min: float, progress: bool
 ) -> dict:
     """Run every predictor, sequence, scenario and seed (resumably under ``work``)."""
-    from sinav.bench.runner import environment, run_replay, sigterm_as_interrupt
-
     seeds = tuple(int(s) for s in seeds)
-    started = time.perf_counter()
-    records, timing = [], []
-    with sigterm_as_interrupt():
+
+    def cells() -> Iterable[tuple[dict, ReplayConfig, Path]]:
         for predictor in PREDICTORS:
             for sequence in BUNDLED_SEQUENCES:
                 for scenario in SCENARIOS:
@@ -98,32 +93,16 @@ def run(
                             predictor=predictor, sequence=sequence, scenario=scenario,
                             seed=seed, episodes=episodes, s_min=s_min,
                         )  # fmt: skip
-                        out = work / predictor / f"{sequence}_{scenario}_seed{seed}"
-                        outcome = run_replay(config, out, jobs=jobs, progress=progress,
-                                             plots=False)  # fmt: skip
-                        cell_episodes, cell_timing = seed_table.cell_records(outcome, cell)
-                        records.extend(cell_episodes)
-                        timing.append({**cell, "planners": cell_timing})
-    environment_now = environment()
-    return {
-        "format": FORMAT,
-        **seed_table.code_state(),
-        "command": "python -m sinav.bench.predictor_table " + " ".join(sys.argv[1:]),
-        "settings": {
-            "seeds": list(seeds),
-            "episodes": episodes,
-            "s_min": s_min,
-            "robots": 3,
-            "crowd": CROWD,
-            "sequences": list(BUNDLED_SEQUENCES),
-            "predictors": list(PREDICTORS),
-        },
-        "packages": environment_now["packages"],
-        "machine": {k: environment_now[k] for k in ("python", "platform", "cpu", "cpu_count")},
-        "wall_s": time.perf_counter() - started,
-        "timing": timing,
-        "episodes": records,
-    }
+                        yield cell, config, work / predictor / f"{sequence}_{scenario}_seed{seed}"
+
+    settings = {
+        "seeds": list(seeds), "episodes": episodes, "s_min": s_min, "robots": 3, "crowd": CROWD,
+        "sequences": list(BUNDLED_SEQUENCES), "predictors": list(PREDICTORS),
+    }  # fmt: skip
+    return seed_table.run_cells(
+        cells(), jobs=jobs, progress=progress, settings=settings,
+        command="python -m sinav.bench.predictor_table " + " ".join(sys.argv[1:]),
+    )  # fmt: skip
 
 
 def load_results(path: Path = RESULTS_PATH) -> dict:
@@ -232,34 +211,13 @@ def render(results: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--jobs", type=int, default=1)
-    parser.add_argument("--s-min", type=float, default=0.8)
-    parser.add_argument("--work", type=Path, default=Path("predictor-table"), help="run folders")
-    parser.add_argument("--results", type=Path, default=RESULTS_PATH)
-    parser.add_argument("--readme", type=Path, default=seed_table.README_PATH)
-    parser.add_argument("--quiet", action="store_true")
-    mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--render", action="store_true", help="README table from --results only")
-    mode.add_argument("--check", action="store_true", help="exit 1 if the README's table differs")
-    mode.add_argument("--print", action="store_true", help="print the table from --results")
-    args = parser.parse_args(argv)
-    if not (args.render or args.check or args.print):
-        try:
-            results = run(
-                seeds=args.seeds, episodes=args.episodes, jobs=args.jobs, work=args.work,
-                s_min=args.s_min, progress=not args.quiet,
-            )  # fmt: skip
-        except KeyboardInterrupt:
-            print(f"interrupted; rerun the same command to resume from {args.work}",
-                  file=sys.stderr)  # fmt: skip
-            return 130
-        seed_table.write_results(results, args.results)
-        print(f"written: {args.results}", file=sys.stderr)
-    block = render(load_results(args.results))
-    return seed_table.readme_block(block, args, what="predictor table", markers=README_MARKERS)
+    return table_command(
+        argv, description=__doc__.splitlines()[0], results_path=RESULTS_PATH,
+        markers=README_MARKERS, what="predictor table", render=render,
+        run=seed_table.matrix_runner(run),
+        configure=seed_table.matrix_options("predictor-table"), write=seed_table.write_results,
+        load=load_results,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ from pathlib import Path
 from sinav.bench import stats
 from sinav.bench.controllers import controller_spec
 from sinav.bench.replay import TIMING_KEYS, ReplayConfig
+from sinav.bench.tables import table_command
 from sinav.data import BUNDLED_SEQUENCES
 
 __all__ = [
@@ -43,20 +44,20 @@ __all__ = [
     "episode_groups",
     "interval",
     "load_results",
+    "matrix_options",
+    "matrix_runner",
     "paired_cell",
     "pooled_episodes",
-    "readme_block",
     "render",
     "replay_config",
     "run",
+    "run_cells",
     "timing_cell",
-    "update_readme",
     "write_results",
 ]
 
 RESULTS_PATH = Path("bench/results/seed_table.json")
 """The committed results, relative to the repository root (run the command from there)."""
-README_PATH = Path("README.md")
 README_MARKERS = (
     "<!-- seed-table:begin (python -m sinav.bench.seed_table --render; do not edit) -->",
     "<!-- seed-table:end -->",
@@ -137,16 +138,50 @@ def cell_records(outcome, cell: dict) -> tuple[list[dict], dict]:
     return episodes, timing
 
 
+def run_cells(
+    cells: Iterable[tuple[dict, ReplayConfig, Path]],
+    *,
+    jobs: int,
+    progress: bool,
+    command: str,
+    settings: dict,
+) -> dict:
+    """Run each ``(cell, config, folder)`` resumably; the results document of them all.
+
+    Each cell's episodes are tagged with its ``cell`` keys; ``settings`` and ``command`` are
+    recorded with the commit, the packages and the machine.
+    """
+    from sinav.bench.runner import environment, run_replay, sigterm_as_interrupt
+
+    started = time.perf_counter()
+    records, timing = [], []
+    with sigterm_as_interrupt():
+        for cell, config, out in cells:
+            outcome = run_replay(config, out, jobs=jobs, progress=progress, plots=False)
+            cell_episodes, cell_timing = cell_records(outcome, cell)
+            records.extend(cell_episodes)
+            timing.append({**cell, "planners": cell_timing})
+    environment_now = environment()
+    return {
+        "format": FORMAT,
+        **code_state(),
+        "command": command,
+        "settings": settings,
+        "packages": environment_now["packages"],
+        "machine": {k: environment_now[k] for k in ("python", "platform", "cpu", "cpu_count")},
+        "wall_s": time.perf_counter() - started,
+        "timing": timing,
+        "episodes": records,
+    }
+
+
 def run(
     *, seeds: Iterable[int], episodes: int, jobs: int, work: Path, s_min: float, progress: bool
 ) -> dict:
     """Run the matrix (resumably under ``work``) and return the results document."""
-    from sinav.bench.runner import environment, run_replay, sigterm_as_interrupt
-
     seeds = tuple(int(s) for s in seeds)
-    started = time.perf_counter()
-    records, timing = [], []
-    with sigterm_as_interrupt():
+
+    def cells() -> Iterable[tuple[dict, ReplayConfig, Path]]:
         for crowd in CROWDS:
             for sequence in BUNDLED_SEQUENCES:
                 for scenario in SCENARIOS:
@@ -154,32 +189,17 @@ def run(
                         cell = {"crowd": crowd, "sequence": sequence, "scenario": scenario,
                                 "seed": seed}  # fmt: skip
                         config = replay_config(**cell, episodes=episodes, s_min=s_min)
-                        out = work / crowd / f"{sequence}_{scenario}_seed{seed}"
-                        outcome = run_replay(config, out, jobs=jobs, progress=progress,
-                                             plots=False)  # fmt: skip
-                        cell_episodes, cell_timing = cell_records(outcome, cell)
-                        records.extend(cell_episodes)
-                        timing.append({**cell, "planners": cell_timing})
-    environment_now = environment()
-    return {
-        "format": FORMAT,
-        **code_state(),
-        "command": "python -m sinav.bench.seed_table " + " ".join(sys.argv[1:]),
-        "settings": {
-            "seeds": list(seeds),
-            "episodes": episodes,
-            "s_min": s_min,
-            "robots": 3,
-            "crowds": list(CROWDS),
-            "sequences": list(BUNDLED_SEQUENCES),
-            "planners": {k: list(v) for k, v in PLANNERS.items()},
-        },  # fmt: skip
-        "packages": environment_now["packages"],
-        "machine": {k: environment_now[k] for k in ("python", "platform", "cpu", "cpu_count")},
-        "wall_s": time.perf_counter() - started,
-        "timing": timing,
-        "episodes": records,
-    }
+                        yield cell, config, work / crowd / f"{sequence}_{scenario}_seed{seed}"
+
+    settings = {
+        "seeds": list(seeds), "episodes": episodes, "s_min": s_min, "robots": 3,
+        "crowds": list(CROWDS), "sequences": list(BUNDLED_SEQUENCES),
+        "planners": {k: list(v) for k, v in PLANNERS.items()},
+    }  # fmt: skip
+    return run_cells(
+        cells(), jobs=jobs, progress=progress, settings=settings,
+        command="python -m sinav.bench.seed_table " + " ".join(sys.argv[1:]),
+    )  # fmt: skip
 
 
 def write_results(results: dict, path: Path) -> None:
@@ -463,84 +483,39 @@ def render(results: dict) -> str:
     return "\n\n".join("\n".join(block) for block in blocks)
 
 
-def update_readme(
-    block: str,
-    *,
-    readme: Path = README_PATH,
-    check: bool = False,
-    markers: tuple[str, str] = README_MARKERS,
-) -> bool:
-    """Put ``block`` between the README's ``markers``; with ``check`` only compare.
+def matrix_options(work: str) -> Callable[[argparse.ArgumentParser], None]:
+    """The options of a replay-matrix command (seeds, episodes, jobs, s_min, run folders)."""
 
-    Returns True when the README already held exactly ``block``.
+    def configure(parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+        parser.add_argument("--episodes", type=int, default=10)
+        parser.add_argument("--jobs", type=int, default=1)
+        parser.add_argument("--s-min", type=float, default=0.8)
+        parser.add_argument("--work", type=Path, default=Path(work), help="run folders")
+        parser.add_argument("--quiet", action="store_true")
 
-    Raises
-    ------
-    ValueError
-        If the README lacks the markers.
-    """
-    text = readme.read_text()
-    begin, end = markers
-    if begin not in text or end not in text:
-        raise ValueError(f"{readme}: the markers {begin!r} ... {end!r} are missing")
-    head, rest = text.split(begin, 1)
-    current, tail = rest.split(end, 1)
-    wanted = f"\n{block}\n"
-    if current == wanted:
-        return True
-    if not check:
-        readme.write_text(head + begin + wanted + end + tail)
-    return False
+    return configure
+
+
+def matrix_runner(run: Callable[..., dict]) -> Callable[[argparse.Namespace], dict]:
+    """``run`` (a matrix's) called with the options of :func:`matrix_options`."""
+
+    def run_matrix(args: argparse.Namespace) -> dict:
+        return run(
+            seeds=args.seeds, episodes=args.episodes, jobs=args.jobs, work=args.work,
+            s_min=args.s_min, progress=not args.quiet,
+        )  # fmt: skip
+
+    return run_matrix
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--jobs", type=int, default=1)
-    parser.add_argument("--s-min", type=float, default=0.8)
-    parser.add_argument("--work", type=Path, default=Path("seed-table"), help="run folders")
-    parser.add_argument("--results", type=Path, default=RESULTS_PATH)
-    parser.add_argument("--readme", type=Path, default=README_PATH)
-    parser.add_argument("--quiet", action="store_true")
-    mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--render", action="store_true", help="README tables from --results only")
-    mode.add_argument("--check", action="store_true", help="exit 1 if the README's tables differ")
-    mode.add_argument("--print", action="store_true", help="print the tables from --results")
-    args = parser.parse_args(argv)
-    if not (args.render or args.check or args.print):
-        try:
-            results = run(
-                seeds=args.seeds, episodes=args.episodes, jobs=args.jobs, work=args.work,
-                s_min=args.s_min, progress=not args.quiet,
-            )  # fmt: skip
-        except KeyboardInterrupt:
-            print(f"interrupted; rerun the same command to resume from {args.work}",
-                  file=sys.stderr)  # fmt: skip
-            return 130
-        write_results(results, args.results)
-        print(f"written: {args.results}", file=sys.stderr)
-    return readme_block(render(load_results(args.results)), args, what="tables")
-
-
-def readme_block(
-    block: str, args: argparse.Namespace, *, what: str, markers: tuple[str, str] = README_MARKERS
-) -> int:
-    """The ``--print`` / ``--check`` / render step of a README table command; exit status.
-
-    ``args`` has ``print``, ``check``, ``readme`` and ``results``; ``what`` names the block in
-    the messages.
-    """
-    if args.print:
-        print(block)
-        return 0
-    same = update_readme(block, readme=args.readme, check=args.check, markers=markers)
-    if args.check:
-        print(f"{args.readme}: {what} {'match' if same else 'differ from'} {args.results}")
-        return 0 if same else 1
-    print(f"{args.readme}: {what} {'unchanged' if same else 'rewritten'}", file=sys.stderr)
-    return 0
+    return table_command(
+        argv, description=__doc__.splitlines()[0], results_path=RESULTS_PATH,
+        markers=README_MARKERS, what="tables", render=render, run=matrix_runner(run),
+        configure=matrix_options("seed-table"), write=write_results, load=load_results,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

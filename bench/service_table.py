@@ -17,13 +17,13 @@ average the run began at (this machine is shared: compare runs recorded together
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
-from sinav.bench.seed_table import README_PATH, code_state, readme_block
+from sinav.bench.seed_table import code_state
 from sinav.bench.stats import proportion_interval
+from sinav.bench.tables import table_command
 
 __all__ = ["README_MARKERS", "RESULTS_PATH", "load_results", "record", "render"]
 
@@ -114,16 +114,10 @@ def render(results: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--results", type=Path, default=RESULTS_PATH)
-    parser.add_argument("--readme", type=Path, default=README_PATH)
-    mode = parser.add_mutually_exclusive_group(required=True)
-    mode.add_argument("--render", action="store_true", help="write the README table")
-    mode.add_argument("--check", action="store_true", help="exit 1 if the README's table differs")
-    mode.add_argument("--print", action="store_true", help="print the table")
-    args = parser.parse_args(argv)
-    block = render(load_results(args.results))
-    return readme_block(block, args, what="service table", markers=README_MARKERS)
+    return table_command(
+        argv, description=__doc__.splitlines()[0], results_path=RESULTS_PATH,
+        markers=README_MARKERS, what="service table", render=render, load=load_results,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -23,11 +23,12 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from sinav.cli.reports import emit
 
 if TYPE_CHECKING:
     from sinav.cycle import PedestrianGroup
@@ -355,19 +356,7 @@ def _scores(scores: GroupScores) -> dict[str, float | int]:
 
 def run(args: argparse.Namespace) -> int:
     """Load each sequence and its annotation, evaluate (or tune), print a table or JSON."""
-    report = evaluate_report(args)
-    if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        _print_table(report)
-    return 0
-
-
-def report_for(argv: list[str]) -> dict[str, object]:
-    """The JSON report of ``sinav groups-eval ARGV --json``, as a dict (no printing)."""
-    parser = argparse.ArgumentParser(prog=f"sinav {NAME}")
-    configure(parser)
-    return evaluate_report(parser.parse_args(argv))
+    return emit(evaluate_report(args), as_json=args.json, table=_print_table)
 
 
 def evaluate_report(args: argparse.Namespace) -> dict[str, object]:

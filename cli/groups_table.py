@@ -14,9 +14,9 @@ import sys
 from pathlib import Path
 
 from sinav.bench.seed_table import code_state
-from sinav.cli import tables
-from sinav.cli.groups_eval import report_for
-from sinav.cli.tables import table_command
+from sinav.bench.tables import load_json, table_command
+from sinav.cli import groups_eval
+from sinav.cli.reports import report_for
 from sinav.data import BUNDLED_SEQUENCES
 
 __all__ = ["README_MARKERS", "RESULTS_PATH", "RUNS", "load_results", "render", "run"]
@@ -51,7 +51,7 @@ def _portable(report: dict) -> dict:
 def run() -> dict:
     """Every run on the bundled sequences: the results document."""
     reports = {
-        name: _portable(report_for(["--data", *BUNDLED_SEQUENCES, *options]))
+        name: _portable(report_for(groups_eval, ["--data", *BUNDLED_SEQUENCES, *options]))
         for name, options in RUNS.items()
     }
     return {
@@ -65,7 +65,7 @@ def run() -> dict:
 
 def load_results(path: Path = RESULTS_PATH) -> dict:
     """The results document at ``path``."""
-    return tables.load_results(path)
+    return load_json(path)
 
 
 def _scores(results: dict, run_name: str) -> dict[str, dict]:
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
     return table_command(
         argv, description=__doc__.splitlines()[0], results_path=RESULTS_PATH,
-        markers=README_MARKERS, what="groups table", run=run, render=render,
+        markers=README_MARKERS, what="groups table", render=render, run=lambda _args: run(),
     )  # fmt: skip
 
 

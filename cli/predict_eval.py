@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from sinav.cli.reports import emit
 
 if TYPE_CHECKING:
     from sinav.prediction import PredictionConfig, Recording, Trajectory
@@ -164,19 +165,7 @@ def _other_sequences(bundled: str | None, dt: float) -> tuple[list[str], list[Re
 
 def run(args: argparse.Namespace) -> int:
     """Load the data, choose the noise, evaluate, print a table or JSON."""
-    report = evaluate_report(args)
-    if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        _print_table(report)
-    return 0
-
-
-def report_for(argv: list[str]) -> dict[str, Any]:
-    """The JSON report of ``sinav predict-eval ARGV --json``, as a dict (no printing)."""
-    parser = argparse.ArgumentParser(prog=f"sinav {NAME}")
-    configure(parser)
-    return evaluate_report(parser.parse_args(argv))
+    return emit(evaluate_report(args), as_json=args.json, table=_print_table)
 
 
 def evaluate_report(args: argparse.Namespace) -> dict[str, Any]:

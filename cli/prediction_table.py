@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from sinav.bench.seed_table import code_state
-from sinav.cli import tables
-from sinav.cli.predict_eval import report_for
-from sinav.cli.tables import table_command
+from sinav.bench.tables import load_json, table_command
+from sinav.cli import predict_eval
+from sinav.cli.reports import report_for
 from sinav.data import BUNDLED_SEQUENCES
 
 __all__ = ["README_MARKERS", "RESULTS_PATH", "RUNS", "load_results", "render", "run"]
@@ -56,10 +56,10 @@ def run() -> dict:
     reports: dict[str, dict[str, Any]] = {name: {} for name in RUNS}
     for sequence in BUNDLED_SEQUENCES:
         for name, options in RUNS.items():
-            report = report_for(["--data", sequence, *options])
+            report = report_for(predict_eval, ["--data", sequence, *options])
             reports[name][sequence] = _portable(report, sequence)
     sequence, options = IN_SAMPLE
-    in_sample = _portable(report_for(["--data", sequence, *options]), sequence)
+    in_sample = _portable(report_for(predict_eval, ["--data", sequence, *options]), sequence)
     return {
         "format": 1,
         **code_state(("edm", "prediction", "sinav", "cli")),
@@ -72,7 +72,7 @@ def run() -> dict:
 
 def load_results(path: Path = RESULTS_PATH) -> dict:
     """The results document at ``path``."""
-    return tables.load_results(path)
+    return load_json(path)
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -198,7 +198,8 @@ def main(argv: list[str] | None = None) -> int:
     """Command line entry point."""
     return table_command(
         argv, description=__doc__.splitlines()[0], results_path=RESULTS_PATH,
-        markers=README_MARKERS, what="prediction tables", run=run, render=render,
+        markers=README_MARKERS, what="prediction tables", render=render,
+        run=lambda _args: run(),
     )  # fmt: skip
 
 

@@ -9,7 +9,7 @@ import json
 import math
 from pathlib import Path
 
-from sinav.bench import predictor_table, seed_table
+from sinav.bench import predictor_table, seed_table, tables
 from sinav.bench.replay import TIMING_KEYS, load_scene, run_episode
 from sinav.bench.scenarios import make_episode
 from sinav.data import BUNDLED_SEQUENCES
@@ -86,7 +86,7 @@ def test_results_round_trip_and_render(tmp_path):
 
 def test_the_readme_table_is_the_committed_results():
     block = predictor_table.render(_committed())
-    assert seed_table.update_readme(
+    assert tables.update_readme(
         block, readme=ROOT / "README.md", check=True, markers=predictor_table.README_MARKERS
     ), (
         "README predictor table differs from bench/results/predictor_loop.json: run "

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from sinav.bench import seed_table
+from sinav.bench import seed_table, tables
 from sinav.bench.replay import TIMING_KEYS, load_scene, run_episode
 from sinav.bench.scenarios import make_episode
 from sinav.bench.stats import bootstrap_mean
@@ -88,19 +88,22 @@ def test_readme_markers_are_required_and_updated(tmp_path):
     begin, end = seed_table.README_MARKERS
     readme = tmp_path / "README.md"
     readme.write_text(f"intro\n{begin}\nold\n{end}\noutro\n")
-    assert not seed_table.update_readme("new", readme=readme, check=True)
+    markers = seed_table.README_MARKERS
+    assert not tables.update_readme("new", readme=readme, check=True, markers=markers)
     assert "old" in readme.read_text()  # check never writes
-    assert not seed_table.update_readme("new", readme=readme)
+    assert not tables.update_readme("new", readme=readme, markers=markers)
     assert readme.read_text() == f"intro\n{begin}\nnew\n{end}\noutro\n"
-    assert seed_table.update_readme("new", readme=readme, check=True)
+    assert tables.update_readme("new", readme=readme, check=True, markers=markers)
     readme.write_text("no markers\n")
     with pytest.raises(ValueError, match="markers"):
-        seed_table.update_readme("new", readme=readme)
+        tables.update_readme("new", readme=readme, markers=markers)
 
 
 def test_the_readme_tables_are_the_committed_results():
     block = seed_table.render(_committed())
-    assert seed_table.update_readme(block, readme=ROOT / "README.md", check=True), (
+    assert tables.update_readme(
+        block, readme=ROOT / "README.md", check=True, markers=seed_table.README_MARKERS
+    ), (
         "README tables differ from bench/results/seed_table.json: run "
         "python -m sinav.bench.seed_table --render"
     )

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from sinav.bench import service_table
-from sinav.bench.seed_table import update_readme
 from sinav.bench.stats import proportion_interval
+from sinav.bench.tables import update_readme
 
 ROOT = Path(__file__).resolve().parents[1]
 

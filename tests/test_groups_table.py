@@ -4,9 +4,9 @@ import functools
 import json
 from pathlib import Path
 
-from sinav.bench.seed_table import update_readme
-from sinav.cli import groups_table
-from sinav.cli.groups_eval import report_for
+from sinav.bench.tables import update_readme
+from sinav.cli import groups_eval, groups_table
+from sinav.cli.reports import report_for
 from sinav.data import BUNDLED_SEQUENCES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,7 +42,7 @@ def test_the_target_sentence_follows_the_numbers():
 
 
 def test_a_committed_sequence_recomputes_exactly():
-    report = groups_table._portable(report_for(["--data", "zara01"]))
+    report = groups_table._portable(report_for(groups_eval, ["--data", "zara01"]))
     committed = next(e for e in _committed()["reports"]["window"]["sequences"]
                      if e["name"] == "zara01")  # fmt: skip
     assert json.loads(json.dumps(report["sequences"][0])) == committed

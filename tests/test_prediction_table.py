@@ -4,9 +4,9 @@ import functools
 import json
 from pathlib import Path
 
-from sinav.bench.seed_table import update_readme
-from sinav.cli import prediction_table
-from sinav.cli.predict_eval import report_for
+from sinav.bench.tables import update_readme
+from sinav.cli import predict_eval, prediction_table
+from sinav.cli.reports import report_for
 from sinav.data import BUNDLED_SEQUENCES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,5 +54,6 @@ def test_the_targets_line_follows_the_numbers():
 def test_a_committed_report_recomputes_exactly():
     # the leave-one-out interaction report of the smallest sequence (about 12 s)
     committed = _committed()["reports"]["interaction"]["seq_hotel"]
-    report = report_for(["--data", "seq_hotel", *prediction_table.RUNS["interaction"]])
+    options = prediction_table.RUNS["interaction"]
+    report = report_for(predict_eval, ["--data", "seq_hotel", *options])
     assert json.loads(json.dumps({**report, "data": "seq_hotel"})) == committed
