@@ -5,12 +5,13 @@ the rows and agrees with an independent exact solve.
 """
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from sinav.bench import bench_cycle
+from sinav.bench import bench_cycle, cycle_table
 from sinav.bench.controllers import watch_sinav
 from sinav.bench.qp_capture import (
     CaptureError,
@@ -19,6 +20,7 @@ from sinav.bench.qp_capture import (
     row_violation,
     save_capture,
 )
+from sinav.bench.tables import load_json, update_readme
 
 ROW_TOLERANCE_IP = 1e-3
 """Rows [m] an interior point answer at tolerance 1e-4 (PIQP, Clarabel) may miss by."""
@@ -220,3 +222,11 @@ def test_infeasible_qps_are_told_apart_by_their_cause(captured):
     assert summary["reference"]["infeasible_solved_without_slack_caps"] == 1
     assert summary["reference"]["infeasible_first_cycles"] == 1
     assert summary["piqp/warm"]["infeasible"] == {"infeasible": 1}
+
+
+def test_the_readme_qp_table_is_the_committed_results():
+    root = Path(__file__).resolve().parents[1]
+    block = cycle_table.render(load_json(root / cycle_table.RESULTS_PATH))
+    assert update_readme(
+        block, readme=root / "README.md", check=True, markers=cycle_table.README_MARKERS
+    ), "README QP table differs: run python -m sinav.bench.cycle_table --render"
