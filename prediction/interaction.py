@@ -462,10 +462,11 @@ def segments_from_polygons(polygons: tuple[FloatArray, ...]) -> FloatArray:
 
 @dataclass(frozen=True, slots=True)
 class _Sources:
-    """Who pushes whom: (receiving agent, source) pairs, sorted by the receiving agent.
+    """Who pushes whom: (receiving agent, source) pairs.
 
     Moving sources: ``agent`` (P,) is pushed by ``source`` (P,), an index into the agents
-    followed by the robots (``m + r`` = robot ``r``), at contact distance ``reach`` (P,) [m].
+    followed by the robots (``m + r`` = robot ``r``), at contact distance ``reach`` (P,) [m];
+    in any order across agents (each agent's forces are summed in pair order).
     Static sources: ``wall_agent`` (Q,) is pushed by ``segments[wall]`` ((M, 2, 2) [m]);
     ``wall_starts`` are the first pair of each receiving agent (for ``np.add.reduceat``).
     """
@@ -488,14 +489,13 @@ class _Sources:
         wall: IntArray,
         segments: FloatArray,
     ) -> _Sources:
-        """Pairs sorted by receiving agent (stable), with their ``wall_starts``."""
-        order = np.argsort(agent, kind="stable")
+        """The pairs, the static ones sorted by receiving agent (stable) with their starts."""
         wall_order = np.argsort(wall_agent, kind="stable")
-        agent, wall_agent = agent[order], wall_agent[wall_order]
+        wall_agent = wall_agent[wall_order]
         return cls(
             agent=agent,
-            source=source[order],
-            reach=reach[order],
+            source=source,
+            reach=reach,
             wall_agent=wall_agent,
             wall=wall[wall_order],
             wall_starts=_group_starts(wall_agent),
