@@ -30,7 +30,7 @@ from pathlib import Path
 from sinav.bench import stats
 from sinav.bench.controllers import controller_spec
 from sinav.bench.replay import TIMING_KEYS, ReplayConfig
-from sinav.bench.tables import table_command
+from sinav.bench.tables import load_json, table_command
 from sinav.data import BUNDLED_SEQUENCES
 
 __all__ = [
@@ -216,7 +216,7 @@ def write_results(results: dict, path: Path) -> None:
 
 def load_results(path: Path = RESULTS_PATH) -> dict:
     """The results document at ``path``."""
-    return json.loads(Path(path).read_text())
+    return load_json(path)
 
 
 # ----------------------------------------------------------------------------- rendering

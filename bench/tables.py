@@ -1,7 +1,7 @@
 """README blocks made from committed results: put, check, print, and the shared command.
 
-A table module (``seed_table``, ``predictor_table``, ``service_table``, and the CLI's
-``prediction_table`` and ``groups_table``) gives its results path, README markers and a
+A table module (``seed_table``, ``predictor_table``, ``service_table``, ``cycle_table``, and
+the CLI's ``prediction_table`` and ``groups_table``) gives its results path, README markers and a
 ``render(results)``; :func:`table_command` is its ``main``. Without ``--render``, ``--check``
 or ``--print`` it runs the module's ``run(args)`` (when it has one) and writes the results
 document, then puts the rendered block into the README between the markers; ``--render`` only
